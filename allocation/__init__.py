@@ -1,0 +1,31 @@
+"""Torque allocation: one problem type, one result type, one allocator interface.
+
+>>> from allocation import AllocationProblem, make_allocator
+>>> problem = AllocationProblem(A=[[1.0, 1.0]], b=[2.0], cost=[1.0, 1.0])
+>>> make_allocator("qp").allocate(problem).tau.round(6).tolist()
+[1.0, 1.0]
+"""
+
+from .base import Allocator, Outcome, bounded_least_squares, fallback_tau
+from .problem import AllocationProblem
+from .registry import available_allocators, make_allocator, register_allocator
+from .result import Allocation, Status
+from .settings import w_fixed
+from .wpi import WeightedPseudoinverse, validate_weights, weighted_pseudoinverse
+
+__all__ = [
+    "Allocation",
+    "AllocationProblem",
+    "Allocator",
+    "Outcome",
+    "Status",
+    "WeightedPseudoinverse",
+    "available_allocators",
+    "bounded_least_squares",
+    "fallback_tau",
+    "make_allocator",
+    "register_allocator",
+    "validate_weights",
+    "w_fixed",
+    "weighted_pseudoinverse",
+]

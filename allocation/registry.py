@@ -1,0 +1,68 @@
+"""Allocators by name: what is installed, and how to make one.
+
+Built in: ``wpi``, ``qp`` (the fast exact default), ``qp:<backend>`` for every
+backend that :mod:`qpsolvers` finds installed, ``nlp:ipopt`` when CasADi has IPOPT.
+Other packages add allocators without this package importing them, through the
+entry-point group ``uvms_allocation.allocators`` (name = factory) or at run time
+with :func:`register_allocator`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache, partial
+from importlib.metadata import entry_points
+
+from .base import Allocator
+
+ENTRY_POINT_GROUP = "uvms_allocation.allocators"
+
+_registered: dict[str, Callable[..., Allocator]] = {}
+
+
+@cache
+def _builtin() -> dict[str, Callable[..., Allocator]]:
+    from .nlp import NlpAllocator, ipopt_available
+    from .qp import FastQP, QpsolversAllocator, qpsolvers_backends
+    from .wpi import WeightedPseudoinverse
+
+    factories: dict[str, Callable[..., Allocator]] = {"wpi": WeightedPseudoinverse, "qp": FastQP}
+    for backend in qpsolvers_backends():
+        factories[f"qp:{backend}"] = partial(QpsolversAllocator, backend)
+    if ipopt_available():
+        factories["nlp:ipopt"] = NlpAllocator
+    return factories
+
+
+@cache
+def _plugins() -> dict[str, Callable[..., Allocator]]:
+    return {point.name: point for point in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def register_allocator(name: str, factory: Callable[..., Allocator]) -> None:
+    """Make ``make_allocator(name, **options)`` call ``factory(**options)``."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"allocator name must be a non-empty string, got {name!r}")
+    _registered[name] = factory
+
+
+def available_allocators() -> list[str]:
+    """Names of every allocator that can be made here (installed backends only), sorted."""
+    return sorted({*_builtin(), *_plugins(), *_registered})
+
+
+def make_allocator(name: str, **options) -> Allocator:
+    """Make the allocator called ``name`` with its ``options``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (the message lists the available ones) or a bad option.
+    """
+    if name in _registered:
+        return _registered[name](**options)
+    if name in _builtin():
+        return _builtin()[name](**options)
+    if name in _plugins():
+        return _plugins()[name].load()(**options)
+    raise ValueError(f"unknown allocator {name!r}; available: {', '.join(available_allocators())}")

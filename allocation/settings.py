@@ -1,0 +1,35 @@
+"""The package's defaults, read once from ``data/defaults.toml``."""
+
+from __future__ import annotations
+
+import tomllib
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+
+@cache
+def defaults() -> dict[str, Any]:
+    """The parsed ``allocation/data/defaults.toml``."""
+    text = resources.files("allocation").joinpath("data/defaults.toml").read_text()
+    return tomllib.loads(text)
+
+
+@cache
+def w_fixed() -> np.ndarray:
+    """The paper's fixed weighting matrix diagonal W_fixed, shape (12,), read-only."""
+    weights = np.array(defaults()["wpi"]["w_fixed"], dtype=float)
+    weights.setflags(write=False)
+    return weights
+
+
+def solver_settings(backend: str) -> dict[str, Any]:
+    """Accuracy settings of one backend (a copy, safe to modify)."""
+    return dict(defaults().get(backend, {}))
+
+
+RESIDUAL_TOL: float = defaults()["tolerance"]["residual"]
+BOUND_TOL: float = defaults()["tolerance"]["bound"]
+TIE_BREAK_WEIGHT: float = defaults()["tie_break"]["relative_weight"]

@@ -1,0 +1,116 @@
+"""The weighted pseudoinverse, the paper's allocation rule.
+
+With ``W = diag(w)``, ``w > 0``::
+
+    tau = W^-1 A^T (A W^-1 A^T)^-1 b
+
+is the minimiser of ``tau^T W tau`` subject to ``A tau = b`` (paper, Eq. 19). A larger
+``w_i`` gives a smaller ``|tau_i|``; only ratios of weights matter. Bounds are ignored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Allocator, Outcome, demand_met
+from .problem import AllocationProblem
+from .result import Status
+from .settings import w_fixed
+
+
+def validate_weights(weights, n: int, name: str = "weights") -> np.ndarray:
+    """Return ``weights`` as a float array of shape ``(n,)`` or ``(k, n)``.
+
+    Raises
+    ------
+    ValueError
+        If the last axis is not ``n`` long, or an entry is not finite or not > 0.
+    """
+    array = np.asarray(weights, dtype=float)
+    if array.ndim not in (1, 2) or array.shape[-1] != n:
+        raise ValueError(f"{name} must have shape ({n},) or (k, {n}), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite (found NaN or inf)")
+    if np.any(array <= 0):
+        raise ValueError(f"{name} must be > 0, got {array[array <= 0][:3]}")
+    return array
+
+
+def weighted_pseudoinverse(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Closed-form weighted pseudoinverse solution, batched over weight vectors.
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, n), full row rank
+    b : ndarray, shape (m,)
+    weights : ndarray, shape (n,) or (k, n), positive
+
+    Returns
+    -------
+    ndarray, shape (n,) or (k, n)
+        ``W^-1 A^T (A W^-1 A^T)^-1 b`` for each weight vector; one batched
+        ``numpy.linalg.solve`` of ``k`` systems of size ``m``.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If ``A W^-1 A^T`` is exactly singular (rank-deficient ``A``); see
+        :func:`weighted_pseudoinverse_lstsq` for that case.
+    """
+    inverse = 1.0 / weights
+    gram = (A * inverse[..., None, :]) @ A.T
+    multipliers = np.linalg.solve(gram, np.broadcast_to(b, gram.shape[:-1])[..., None])[..., 0]
+    return inverse * (multipliers @ A)
+
+
+def weighted_pseudoinverse_lstsq(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The same rule for any ``A``: ``W^-1/2 pinv(A W^-1/2) b``, for one ``(n,)`` weight.
+
+    Equals :func:`weighted_pseudoinverse` for full-row-rank ``A``; otherwise the
+    least-``tau^T W tau`` among the least-squares solutions of ``A tau = b``.
+    """
+    root = 1.0 / np.sqrt(weights)
+    return root * np.linalg.lstsq(A * root, b, rcond=None)[0]
+
+
+class WeightedPseudoinverse(Allocator):
+    """``wpi``: the weighted pseudoinverse with a fixed diagonal weight.
+
+    Parameters
+    ----------
+    weights : array_like, shape (n,), optional
+        Positive weights. Default: the paper's ``W_fixed`` when ``n == 12``, ones
+        (the unweighted minimum-norm solution) otherwise.
+
+    Status is SUBOPTIMAL when the demand is met (the rule does not prove optimality of
+    the problem's cost, nor respect its bounds), INFEASIBLE when ``b`` is outside the
+    range of ``A`` (``tau`` is then the weighted least-squares solution).
+    """
+
+    name = "wpi"
+
+    def __init__(self, weights=None) -> None:
+        self.weights = None if weights is None else validate_weights(weights, np.size(weights))
+        if self.weights is not None and self.weights.ndim != 1:
+            raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
+
+    def weights_for(self, n: int) -> np.ndarray:
+        """The weights used on a problem with ``n`` actuators."""
+        if self.weights is not None:
+            if self.weights.shape != (n,):
+                raise ValueError(f"weights have {self.weights.size} entries, problem has {n}")
+            return self.weights
+        return w_fixed() if n == 12 else np.ones(n)
+
+    def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        weights = self.weights_for(problem.n)
+        info = {"solver": self.name, "weights": weights}
+        try:
+            tau = weighted_pseudoinverse(problem.A, problem.b, weights)
+            if demand_met(problem, problem.residual(tau)):
+                return Outcome(tau, Status.SUBOPTIMAL, info)
+        except np.linalg.LinAlgError:
+            pass
+        tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
+        met = demand_met(problem, problem.residual(tau))
+        return Outcome(tau, Status.SUBOPTIMAL if met else Status.INFEASIBLE, info)
