@@ -86,8 +86,9 @@ def _clipped_lstsq(problem: AllocationProblem) -> np.ndarray:
 class Allocator(ABC):
     """Base class of every allocator.
 
-    Subclasses set ``name`` and implement ``_solve(problem, warm_start) -> Outcome``.
-    They may raise: :meth:`allocate` reports that as FAILED with
+    Subclasses set ``name`` and implement ``_solve(problem, warm_start) -> Outcome``;
+    searching allocators also override ``_solve_reusing`` (what :meth:`reallocate`
+    runs). Both may raise: :meth:`allocate` reports that as FAILED with
     :func:`fallback_tau`, never as an exception.
     """
 
@@ -108,9 +109,23 @@ class Allocator(ABC):
         Allocation
             Always finite ``tau``; ``solve_time`` is the wall clock of this call.
         """
+        return self._timed(self._solve, problem, warm_start)
+
+    def reallocate(self, problem: AllocationProblem,
+                   warm_start: np.ndarray | None = None) -> Allocation:
+        """Allocate reusing what the last :meth:`allocate` determined, without searching.
+
+        For searching allocators (the Taguchi search) this applies the last searched
+        weights, so a controller can search every 50 ms and reallocate every step. For
+        the others it is :meth:`allocate`. Same guarantees as :meth:`allocate`.
+        """
+        return self._timed(self._solve_reusing, problem, warm_start)
+
+    def _timed(self, solve, problem: AllocationProblem,
+               warm_start: np.ndarray | None) -> Allocation:
         start = perf_counter()
         try:
-            outcome = self._solve(problem, warm_start)
+            outcome = solve(problem, warm_start)
             tau = outcome.tau
             if tau.shape != (problem.n,) or not np.all(np.isfinite(tau)):
                 raise FloatingPointError(f"{self.name} returned a non-finite or misshapen tau")
@@ -122,6 +137,11 @@ class Allocator(ABC):
         residual = problem.residual(tau)
         return Allocation(tau, outcome.status, problem.objective(tau), residual,
                           problem.bound_violation(tau), perf_counter() - start, outcome.info)
+
+    def _solve_reusing(self, problem: AllocationProblem,
+                       warm_start: np.ndarray | None) -> Outcome:
+        """What :meth:`reallocate` solves; by default the same as ``_solve``."""
+        return self._solve(problem, warm_start)
 
     @abstractmethod
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
