@@ -11,10 +11,12 @@ components of ``tau`` in one problem:
     subject to  A tau = b,  lower <= tau <= upper,
                 tau[indices] = effort(v),
                 command_lower <= v <= command_upper,
-                g_lower <= constraints(v, v_previous) <= g_upper
+                g_lower <= constraints(v, v_previous, dt) <= g_upper
 
-``v_previous`` is the command of the allocator's previous call (for rate limits); it
-is an NLP parameter, so the problem is built once per shape.
+``v_previous`` is the command of the allocator's previous call and ``dt`` (seconds) the
+time since it (the allocator's ``dt`` option), for rate limits such as
+``|alpha - alpha_previous| / dt <= rate``; both are NLP parameters, so the problem is
+built once per shape.
 """
 
 from __future__ import annotations
@@ -46,8 +48,10 @@ class ActuatorModel(Protocol):
     def effort(self, commands):
         """CasADi expression, shape (len(indices), 1): the efforts produced by ``commands``."""
 
-    def constraints(self, commands, previous_commands):
+    def constraints(self, commands, previous_commands, dt):
         """Extra constraints ``(g, g_lower, g_upper)``: a CasADi column and two arrays.
+
+        ``previous_commands`` (column) and ``dt`` (scalar, seconds) are CasADi parameters.
 
         Return an empty column and empty arrays when there are none.
         """

@@ -22,27 +22,25 @@ from .settings import BOUND_TOL, RESIDUAL_TOL
 
 
 class Outcome(NamedTuple):
-    """What ``_solve`` returns: the efforts, a status and solver details."""
+    """What ``_solve`` returns: the efforts, a status, solver details and, when the
+    solver already computed them, ``problem.residual(tau)`` and
+    ``problem.bound_violation(tau)`` (saves recomputing them on the hot path)."""
 
     tau: np.ndarray
     status: Status
     info: dict[str, Any]
+    residual: float | None = None
+    bound_violation: float | None = None
 
 
 def demand_met(problem: AllocationProblem, residual: float) -> bool:
     """Whether ``residual`` (max abs of ``A tau - b``) meets the demand tolerance."""
-    scale = max(1.0, float(np.max(np.abs(problem.b))))
-    return residual <= RESIDUAL_TOL * scale
+    return residual <= RESIDUAL_TOL * problem.demand_scale
 
 
 def within_bounds(problem: AllocationProblem, violation: float) -> bool:
     """Whether a bound violation is within the bound tolerance."""
-    if violation == 0.0:
-        return True
-    finite = np.concatenate([problem.lower, problem.upper])
-    finite = finite[np.isfinite(finite)]
-    scale = max(1.0, float(np.max(np.abs(finite)))) if finite.size else 1.0
-    return violation <= BOUND_TOL * scale
+    return violation == 0.0 or violation <= BOUND_TOL * problem.bound_scale
 
 
 def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
@@ -71,7 +69,7 @@ def fallback_tau(problem: AllocationProblem) -> np.ndarray:
     for candidate in (bounded_least_squares, _clipped_lstsq):
         try:
             tau = candidate(problem)
-        except Exception:  # noqa: BLE001 - a fallback must not raise
+        except Exception:
             continue
         if np.all(np.isfinite(tau)):
             return tau
@@ -127,16 +125,21 @@ class Allocator(ABC):
         try:
             outcome = solve(problem, warm_start)
             tau = outcome.tau
-            if tau.shape != (problem.n,) or not np.all(np.isfinite(tau)):
+            if tau.shape != (problem.n,) or not np.isfinite(tau).all():
                 raise FloatingPointError(f"{self.name} returned a non-finite or misshapen tau")
-        except Exception as exc:  # noqa: BLE001 - reported as a status, by contract
+        except Exception as exc:
             outcome = Outcome(fallback_tau(problem), Status.FAILED,
                               {"solver": self.name, "error": f"{type(exc).__name__}: {exc}",
                                "fallback": "bounded least squares"})
             tau = outcome.tau
-        residual = problem.residual(tau)
-        return Allocation(tau, outcome.status, problem.objective(tau), residual,
-                          problem.bound_violation(tau), perf_counter() - start, outcome.info)
+        residual = outcome.residual
+        if residual is None:
+            residual = problem.residual(tau)
+        violation = outcome.bound_violation
+        if violation is None:
+            violation = problem.bound_violation(tau)
+        return Allocation(tau, outcome.status, problem.objective(tau), residual, violation,
+                          perf_counter() - start, outcome.info)
 
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:

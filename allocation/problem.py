@@ -66,7 +66,7 @@ class AllocationProblem:
         A = _as_float_array(self.A, "A", 2)
         m, n = A.shape
         if m == 0 or n == 0:
-            raise ValueError(f"A must have at least one row and one column, got shape {A.shape}")
+            raise ValueError(f"A must have at least one row and one column, got {A.shape}")
         b = _as_float_array(self.b, "b", 1)
         cost = _as_float_array(self.cost, "cost", 1)
         if b.shape != (m,):
@@ -77,7 +77,7 @@ class AllocationProblem:
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"{name} must be finite (found NaN or inf)")
         if np.any(cost < 0):
-            raise ValueError(f"cost must be >= 0, got negative entries at {np.flatnonzero(cost < 0)}")
+            raise ValueError(f"cost must be >= 0, negative at indices {np.flatnonzero(cost < 0)}")
         lower = self._bound(self.lower, "lower", n, -np.inf)
         upper = self._bound(self.upper, "upper", n, np.inf)
         if np.any(lower > upper):
@@ -129,15 +129,34 @@ class AllocationProblem:
 
     def objective(self, tau: np.ndarray) -> float:
         """The unregularised cost ``sum_i cost_i * tau_i**2``."""
-        return float(self.cost @ (tau * tau))
+        return float(self.cost.dot(tau * tau))
 
     def residual(self, tau: np.ndarray) -> float:
         """``max |A tau - b|``, the equality residual."""
-        return float(np.max(np.abs(self.A @ tau - self.b)))
+        return float(np.abs(self.A.dot(tau) - self.b).max())
 
     def bound_violation(self, tau: np.ndarray) -> float:
         """How far ``tau`` leaves ``[lower, upper]``: 0 inside, else the largest excess."""
-        return float(max(0.0, np.max(self.lower - tau), np.max(tau - self.upper)))
+        return max(0.0, float(np.maximum(self.lower - tau, tau - self.upper).max()))
+
+    @property
+    def demand_scale(self) -> float:
+        """``max(1, max |b|)``: the scale of the demand tolerance."""
+        cached = self._cache.get("demand_scale")
+        if cached is None:
+            cached = self._cache["demand_scale"] = max(1.0, float(np.abs(self.b).max()))
+        return cached
+
+    @property
+    def bound_scale(self) -> float:
+        """``max(1, largest finite |bound|)``: the scale of the bound tolerance."""
+        cached = self._cache.get("bound_scale")
+        if cached is None:
+            bounds = np.concatenate([self.lower, self.upper])
+            bounds = np.abs(bounds[np.isfinite(bounds)])
+            cached = max(1.0, float(bounds.max())) if bounds.size else 1.0
+            self._cache["bound_scale"] = cached
+        return cached
 
     def with_demand(self, b: Sequence[float] | np.ndarray) -> AllocationProblem:
         """The same problem with another demand ``b`` (shape ``(m,)``)."""

@@ -11,6 +11,7 @@ is the minimiser of ``tau^T W tau`` subject to ``A tau = b`` (paper, Eq. 19). A 
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .base import Allocator, Outcome, demand_met
 from .problem import AllocationProblem
@@ -49,15 +50,23 @@ def weighted_pseudoinverse(A: np.ndarray, b: np.ndarray, weights: np.ndarray) ->
     -------
     ndarray, shape (n,) or (k, n)
         ``W^-1 A^T (A W^-1 A^T)^-1 b`` for each weight vector; one batched
-        ``numpy.linalg.solve`` of ``k`` systems of size ``m``.
+        ``numpy.linalg.solve`` of ``k`` systems of size ``m`` (one LAPACK ``dposv``
+        when ``k`` is absent).
 
     Raises
     ------
     numpy.linalg.LinAlgError
-        If ``A W^-1 A^T`` is exactly singular (rank-deficient ``A``); see
+        If ``A W^-1 A^T`` is singular (rank-deficient ``A``); see
         :func:`weighted_pseudoinverse_lstsq` for that case.
     """
     inverse = 1.0 / weights
+    if inverse.ndim == 1:
+        # One system: LAPACK's Cholesky solve directly (the Gram matrix is symmetric
+        # positive definite for full-row-rank A), a fifth of numpy.linalg.solve's overhead.
+        _, multipliers, status = lapack.dposv((A * inverse).dot(A.T), b)
+        if status != 0:
+            raise np.linalg.LinAlgError(f"A W^-1 A^T is not positive definite (dposv {status})")
+        return inverse * multipliers.dot(A)
     gram = (A * inverse[..., None, :]) @ A.T
     multipliers = np.linalg.solve(gram, np.broadcast_to(b, gram.shape[:-1])[..., None])[..., 0]
     return inverse * (multipliers @ A)
@@ -107,10 +116,12 @@ class WeightedPseudoinverse(Allocator):
         info = {"solver": self.name, "weights": weights}
         try:
             tau = weighted_pseudoinverse(problem.A, problem.b, weights)
-            if demand_met(problem, problem.residual(tau)):
-                return Outcome(tau, Status.SUBOPTIMAL, info)
+            residual = problem.residual(tau)
+            if demand_met(problem, residual):
+                return Outcome(tau, Status.SUBOPTIMAL, info, residual)
         except np.linalg.LinAlgError:
             pass
         tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
-        met = demand_met(problem, problem.residual(tau))
-        return Outcome(tau, Status.SUBOPTIMAL if met else Status.INFEASIBLE, info)
+        residual = problem.residual(tau)
+        status = Status.SUBOPTIMAL if demand_met(problem, residual) else Status.INFEASIBLE
+        return Outcome(tau, status, info, residual)

@@ -1,0 +1,189 @@
+"""``nlp:ipopt``: the allocation problem as a CasADi NLP solved by IPOPT.
+
+On the plain problem it is the QP of :mod:`allocation.qp` (same tie-break cost),
+solved by an interior-point method: an independent check of the QP allocators. With
+an :class:`~allocation.actuators.ActuatorModel` the components ``tau[indices]`` are no
+longer variables but the model's nonlinear ``effort(v)`` of its commands ``v``, with
+the model's command box and constraints (e.g. per-thruster magnitude, tilt-rate
+limits): the exact reference for the thruster level.
+
+The NLP is built once per problem shape ``(m, n)``: ``A``, the cost, the previous
+commands and ``dt`` are parameters; ``b`` and the bounds enter as constraint bounds.
+Unreachable demand: two stages (least ``||A tau - b||^2`` under all constraints, then
+least cost with ``A tau = A tau_1``), status INFEASIBLE; without a model, stage 1 is
+the bounded least squares of :mod:`allocation.qp.formulation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from .actuators import ActuatorModel
+from .base import Allocator, Outcome
+from .problem import AllocationProblem
+from .qp.formulation import is_solution, optimal, recover, tie_break_cost
+from .result import Status
+from .settings import solver_settings
+
+_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@cache
+def ipopt_available() -> bool:
+    """Whether this CasADi build has the IPOPT plugin."""
+    return bool(ca.has_nlpsol("ipopt"))
+
+
+@dataclass
+class _Built:
+    """The two NLP solvers of one problem shape and how to read their variables."""
+
+    least_cost: ca.Function
+    least_residual: ca.Function
+    free: np.ndarray          # indices of tau that are NLP variables
+    n_commands: int
+    constraint_lower: np.ndarray   # bounds of the model's extra constraints
+    constraint_upper: np.ndarray
+    tau_of: ca.Function       # (x, p) -> tau
+
+
+class NlpAllocator(Allocator):
+    """The allocation problem solved by IPOPT through CasADi.
+
+    Parameters
+    ----------
+    actuator_model : ActuatorModel, optional
+        Nonlinear model producing ``tau[actuator_model.indices]`` from its commands.
+    dt : float, optional
+        Seconds between calls, for the model's rate limits; None disables them.
+    **ipopt_options
+        IPOPT options overriding ``[ipopt]`` of ``data/defaults.toml``.
+
+    The last commands are kept between calls (``previous_commands``, reset by
+    :meth:`reset`) and reported in ``info["commands"]``.
+    """
+
+    name = "nlp:ipopt"
+
+    def __init__(self, actuator_model: ActuatorModel | None = None, dt: float | None = None,
+                 **ipopt_options) -> None:
+        if actuator_model is not None and not isinstance(actuator_model, ActuatorModel):
+            raise ValueError("actuator_model must implement allocation.actuators.ActuatorModel")
+        if dt is not None and not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.actuator_model = actuator_model
+        self.dt = dt
+        self.ipopt_options = solver_settings("ipopt") | ipopt_options
+        self._built: dict[tuple[int, int], _Built] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous commands (rate limits start from the model's initial ones)."""
+        model = self.actuator_model
+        self.previous_commands = (np.zeros(0) if model is None
+                                  else np.asarray(model.initial_commands(), dtype=float))
+
+    def _build(self, m: int, n: int) -> _Built:
+        model = self.actuator_model
+        produced = np.array(model.indices if model else (), dtype=int)
+        if produced.size and (produced.min() < 0 or produced.max() >= n):
+            raise ValueError(f"actuator_model.indices {produced.tolist()} out of range for n={n}")
+        free = np.setdiff1d(np.arange(n), produced)
+        k = len(model.command_names) if model else 0
+        tau_free, commands = ca.SX.sym("tau", free.size), ca.SX.sym("v", k)
+        A, cost = ca.SX.sym("A", m, n), ca.SX.sym("cost", n)
+        previous, dt, demand = ca.SX.sym("v_prev", k), ca.SX.sym("dt"), ca.SX.sym("b", m)
+        parts = [None] * n
+        for position, index in enumerate(free):
+            parts[index] = tau_free[position]
+        extra, command_cost = ca.SX(0, 1), ca.SX(0)
+        extra_lower = extra_upper = np.zeros(0)
+        if model:
+            effort = model.effort(commands)
+            for position, index in enumerate(produced):
+                parts[index] = effort[position]
+            extra, extra_lower, extra_upper = model.constraints(commands, previous, dt)
+            command_cost = model.command_cost(commands)
+        tau = ca.vertcat(*parts)
+        x = ca.vertcat(tau_free, commands)
+        p = ca.vertcat(ca.vec(A), cost, previous, dt, demand)
+        options = {"ipopt": self.ipopt_options, "print_time": False}
+        produced_tau = tau[produced.tolist()] if produced.size else ca.SX(0, 1)
+        least_cost = ca.nlpsol("least_cost", "ipopt", {
+            "x": x, "p": p, "f": ca.sumsqr(ca.sqrt(cost) * tau) + command_cost,
+            "g": ca.vertcat(A @ tau, produced_tau, extra)}, options)
+        least_residual = ca.nlpsol("least_residual", "ipopt", {
+            "x": x, "p": p, "f": ca.sumsqr(A @ tau - demand),
+            "g": ca.vertcat(produced_tau, extra)}, options)
+        return _Built(least_cost, least_residual, free, k,
+                      np.asarray(extra_lower, dtype=float).ravel(),
+                      np.asarray(extra_upper, dtype=float).ravel(),
+                      ca.Function("tau_of", [x, p], [tau]))
+
+    def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        key = (problem.m, problem.n)
+        if key not in self._built:
+            self._built[key] = self._build(*key)
+        built = self._built[key]
+        solve = lambda target: self._run(built, target, warm_start, stage="least_cost")  # noqa: E731
+        tau, info = solve(problem)
+        outcome = optimal(problem, tau, info)
+        if outcome is not None:
+            return self._done(outcome)
+        if self.actuator_model is None:
+            return self._done(recover(problem, solve, info))
+        tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
+        if tau_1 is None:
+            raise RuntimeError(f"IPOPT failed on both stages: {info_1.get('return_status')}")
+        commands_1 = info_1["commands"]
+        reachable = problem.with_demand(problem.A @ tau_1)
+        tau_2, info_2 = solve(reachable)
+        if is_solution(reachable, tau_2):
+            info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
+            return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2))
+        info_1.update(stage="two-stage", stage_two="failed, least residual kept",
+                      commands=commands_1, least_residual=problem.residual(tau_1))
+        return self._done(Outcome(tau_1, Status.INFEASIBLE, info_1))
+
+    def _done(self, outcome: Outcome) -> Outcome:
+        if "commands" in outcome.info:
+            self.previous_commands = np.asarray(outcome.info["commands"], dtype=float)
+        return outcome
+
+    def _run(self, built: _Built, problem: AllocationProblem, warm_start, stage: str):
+        model = self.actuator_model
+        free = built.free
+        dt = self.dt if self.dt is not None else np.inf
+        p = np.concatenate([problem.A.ravel(order="F"), tie_break_cost(problem),
+                            self.previous_commands, [dt], problem.b])
+        start_tau = (np.clip(np.zeros(problem.n), problem.lower, problem.upper)
+                     if warm_start is None else np.asarray(warm_start, dtype=float))
+        x0 = np.concatenate([start_tau[free], self.previous_commands])
+        lbx = np.concatenate([problem.lower[free],
+                              model.command_lower if model else np.zeros(0)])
+        ubx = np.concatenate([problem.upper[free],
+                              model.command_upper if model else np.zeros(0)])
+        produced = np.setdiff1d(np.arange(problem.n), free)
+        bounds_lower = np.concatenate([problem.lower[produced], built.constraint_lower])
+        bounds_upper = np.concatenate([problem.upper[produced], built.constraint_upper])
+        if stage == "least_cost":
+            solver = built.least_cost
+            lbg = np.concatenate([problem.b, bounds_lower])
+            ubg = np.concatenate([problem.b, bounds_upper])
+        else:
+            solver = built.least_residual
+            lbg, ubg = bounds_lower, bounds_upper
+        result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        x = np.asarray(result["x"], dtype=float).ravel()
+        info = {"solver": self.name, "return_status": stats["return_status"],
+                "iterations": int(stats["iter_count"])}
+        if model:
+            info["commands"] = x[free.size:]
+        if stats["return_status"] not in _SUCCESS or not np.all(np.isfinite(x)):
+            return None, info
+        return np.asarray(built.tau_of(x, p), dtype=float).ravel(), info

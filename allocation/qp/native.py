@@ -1,0 +1,68 @@
+"""``qp``: the fast exact default, DAQP's native API.
+
+DAQP (a dual active-set method, exact for strictly convex QPs) is called directly:
+``daqp.solve(H, f, A, bupper, blower, sense)`` with ``H = 2 diag(c')`` (``c'``, the
+tie-break cost of :mod:`~allocation.qp.formulation`), the bounds as DAQP's simple
+bounds and the demand as equality rows; a ``warm_start`` is passed as DAQP's
+``primal_start`` (its nearly active bounds start the active set). Every result is
+checked (demand, bounds); otherwise :func:`~allocation.qp.formulation.recover`
+handles an unreachable demand (two stages), a rank-deficient ``A`` (row reduction)
+or a failure (bounded least squares, FAILED).
+
+A closed-form shortcut (the weighted pseudoinverse with ``c'`` as weights, exact when
+it keeps the bounds) was measured slower than DAQP here, which solves an
+unconstrained-optimal instance in a few microseconds: it is not used.
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from ..base import Allocator, Outcome
+from ..problem import AllocationProblem
+from ..settings import solver_settings
+from .formulation import optimal, recover, tie_break_cost
+
+_EQUALITY = 5  # DAQP's sense flag of an equality row
+
+
+class FastQP(Allocator):
+    """The exact allocation QP by DAQP's native API (module docs).
+
+    Parameters
+    ----------
+    **settings
+        DAQP settings (``primal_tol``, ``iter_limit``, ...).
+    """
+
+    name = "qp"
+
+    def __init__(self, **settings) -> None:
+        self.settings = solver_settings("daqp") | settings
+        self._sense: dict[tuple[int, int], np.ndarray] = {}
+
+    def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        tau, info = self._daqp(problem, warm_start)
+        outcome = optimal(problem, tau, info)
+        if outcome is not None:
+            return outcome
+        return recover(problem, lambda target: self._daqp(target, None), info)
+
+    def _daqp(self, problem: AllocationProblem, warm_start: np.ndarray | None):
+        n, m = problem.n, problem.m
+        sense = self._sense.get((n, m))
+        if sense is None:
+            sense = self._sense[(n, m)] = np.zeros(n + m, dtype=np.int32)
+            sense[n:] = _EQUALITY
+        options = self.settings
+        if warm_start is not None:
+            options = options | {"primal_start": np.array(warm_start, dtype=float)}
+        # DAQP writes into its arrays (active set in ``sense``) and refuses read-only
+        # ones, so it gets fresh copies.
+        tau, _, exitflag, details = daqp.solve(
+            np.diag(2.0 * tie_break_cost(problem)), np.zeros(n), np.array(problem.A),
+            np.concatenate((problem.upper, problem.b)), np.concatenate((problem.lower, problem.b)),
+            sense.copy(), **options)
+        info = {"solver": self.name, "exitflag": exitflag, "iterations": details["iterations"]}
+        return (tau if exitflag == 1 else None), info

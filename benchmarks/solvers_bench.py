@@ -1,0 +1,145 @@
+"""``uvms-bench solvers``: every available allocator on seeded UVMS-shaped problems.
+
+Per allocator: median and p99 microseconds per ``allocate`` call, status counts,
+failures, and the relative gap of its objective to the best objective any exact
+allocator reached on the same problem (reachable problems only). Two baselines are
+timed in the same run, interleaved with the allocators: DAQP's Python API called
+directly on prebuilt arrays (the target of ``qp``) and the bare numpy closed form of
+the weighted pseudoinverse with ``W_fixed`` (the target of ``wpi``). The DAQP baseline
+builds its arrays from the problem inside the timing, as any caller must.
+"""
+
+from __future__ import annotations
+
+import argparse
+from time import perf_counter
+
+import daqp
+import numpy as np
+
+from allocation import Status, available_allocators, make_allocator, w_fixed
+from allocation.qp import tie_break_cost
+
+from .problems import uvms_like_problems
+from .report import check_writable, format_table, percentile, write_json
+
+EXACT_PREFIXES = ("qp", "nlp:")
+DAQP_BASELINE = "daqp direct (baseline)"
+NUMPY_BASELINE = "numpy closed form (baseline)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``uvms-bench solvers``."""
+    parser.add_argument("--count", type=int, default=200, help="problems (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="timed calls per problem and allocator (default 5)")
+    parser.add_argument("--allocators", default=None,
+                        help="comma-separated names (default: every available one)")
+    parser.add_argument("--json", dest="json_path", default=None, help="write results here")
+
+
+def is_exact(name: str) -> bool:
+    """Whether ``name`` claims the exact optimum (``qp``, ``qp:*``, ``nlp:*``)."""
+    return name == "qp" or name.startswith(("qp:", "nlp:"))
+
+
+def _daqp_direct(problem, cost: np.ndarray) -> np.ndarray:
+    """What a user calling DAQP directly writes: build its arrays from the problem, solve."""
+    n, m = problem.n, problem.m
+    sense = np.zeros(n + m, dtype=np.int32)
+    sense[n:] = 5
+    return daqp.solve(np.diag(2.0 * cost), np.zeros(n), np.array(problem.A),
+                      np.concatenate((problem.upper, problem.b)),
+                      np.concatenate((problem.lower, problem.b)), sense)[0]
+
+
+def _numpy_closed_form(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    inverse = 1.0 / weights
+    return inverse * (A.T @ np.linalg.solve((A * inverse) @ A.T, b))
+
+
+def parse_names(text: str | None) -> list[str]:
+    """Allocator names from a comma-separated option; ValueError for unknown ones."""
+    available = available_allocators()
+    if text is None:
+        return available
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in available]
+    if unknown or not names:
+        raise ValueError(f"unknown allocator(s) {', '.join(unknown) or '(none given)'}; "
+                         f"available: {', '.join(available)}")
+    return names
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Run the benchmark, print its table and return the JSON-able results."""
+    if args.count < 1 or args.repeat < 1:
+        raise ValueError("--count and --repeat must be >= 1")
+    check_writable(args.json_path)
+    names = parse_names(args.allocators)
+    allocators = {name: make_allocator(name) for name in names}
+    problems = uvms_like_problems(args.count, args.seed)
+    weights = w_fixed()
+    times = {name: [] for name in [*names, DAQP_BASELINE, NUMPY_BASELINE]}
+    results = {name: [] for name in names}
+    for problem in problems:
+        cost = np.array(tie_break_cost(problem))
+        A, b = np.array(problem.A), np.array(problem.b)
+        for repetition in range(args.repeat):
+            for name, allocator in allocators.items():
+                allocation = allocator.allocate(problem)
+                times[name].append(allocation.solve_time)
+                if repetition == 0:
+                    results[name].append(allocation)
+            start = perf_counter()
+            _daqp_direct(problem, cost)
+            times[DAQP_BASELINE].append(perf_counter() - start)
+            start = perf_counter()
+            _numpy_closed_form(A, b, weights)
+            times[NUMPY_BASELINE].append(perf_counter() - start)
+
+    best = []
+    for index in range(len(problems)):
+        exact = [results[name][index].objective for name in names if is_exact(name)
+                 and results[name][index].status is Status.OPTIMAL]
+        best.append(min(exact) if exact else np.nan)
+    reachable = [index for index, value in enumerate(best) if np.isfinite(value)]
+
+    report: dict = {"count": args.count, "seed": args.seed, "repeat": args.repeat,
+                    "reachable": len(reachable), "allocators": {}}
+    rows = []
+    for name in [*names, DAQP_BASELINE, NUMPY_BASELINE]:
+        entry = {"time_median_s": float(np.median(times[name])),
+                 "time_p99_s": percentile(times[name], 99)}
+        if name in results:
+            gaps = [(results[name][i].objective - best[i]) / max(best[i], 1e-12)
+                    for i in reachable]
+            statuses = [result.status.value for result in results[name]]
+            entry.update(
+                gap_median=percentile(gaps, 50), gap_max=float(np.max(gaps)) if gaps else np.nan,
+                residual_max=max(result.residual for result in results[name]),
+                bound_violation_max=max(result.bound_violation for result in results[name]),
+                failures=statuses.count(Status.FAILED.value),
+                status_counts={status: statuses.count(status) for status in sorted(set(statuses))})
+        report["allocators"][name] = entry
+        rows.append([name, entry["time_median_s"] * 1e6, entry["time_p99_s"] * 1e6,
+                     entry.get("failures", "-"), entry.get("gap_median", np.nan),
+                     entry.get("gap_max", np.nan), entry.get("residual_max", np.nan),
+                     entry.get("bound_violation_max", np.nan)])
+    median = {name: entry["time_median_s"] for name, entry in report["allocators"].items()}
+    ratios = {}
+    if "qp" in median:
+        ratios["qp / daqp direct"] = median["qp"] / median[DAQP_BASELINE]
+    if "wpi" in median:
+        ratios["wpi / numpy closed form"] = median["wpi"] / median[NUMPY_BASELINE]
+    report["ratios"] = ratios
+    print(f"{args.count} UVMS-shaped problems (seed {args.seed}), {len(reachable)} reachable, "
+          f"{args.repeat} timed calls each")
+    print(format_table(["allocator", "median us", "p99 us", "failed", "gap median", "gap max",
+                        "residual max", "bound viol max"], rows))
+    for label, ratio in ratios.items():
+        print(f"{label}: {ratio:.2f}x (median time ratio, same run)")
+    if args.json_path:
+        write_json(args.json_path, {"benchmark": "solvers", **report})
+    return report
