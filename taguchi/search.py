@@ -1,0 +1,277 @@
+"""The paper's Taguchi search for the weighting matrix, vectorised (paper, Section 3).
+
+One *determination* runs ``iterations`` rounds from a start ``w`` (the paper's
+``W_fixed``) and widths ``d`` (the paper's 0.5 each). Each round:
+
+1. Experiments: row ``N`` of the orthogonal array sets every variable ``i`` to a level
+   of the current ``w_i`` (paper, Eq. 28). Symbols (0-based) 0 = I (``w(1+d)``),
+   1 = O (``w``), 2 = D (``w(1-d)``); the paper's 1-based coding 1 = I, 2 = O, 3 = D is
+   derived from its example (experiment 7, variable 4, level D: 614 -> 307).
+2. ``tau_N = WPI(W_N) b`` for all runs at once: one batched
+   :func:`allocation.wpi.weighted_pseudoinverse` call.
+3. ``y_N = sum_{i counted} tau_N,i^2`` (paper, Eq. 30; the six joints by default),
+   optionally plus a penalty on bound excess (``limit_aware``, ours).
+4. Sensitivity of level ``lv`` of variable ``i``, smaller-the-better S/N (Eq. 31-32):
+   ``S = -10 log10(mean of y^2 over the runs at that level)``, the mean floored at the
+   smallest normal float so that ``y = 0`` gives a finite S. The level sums of
+   ``y^2`` of all variables come from one matrix product with a constant indicator
+   matrix.
+5. Best level I: ``w_i *= 1 + d_i`` (type L); D: ``w_i *= 1 - d_i`` (type S); O:
+   ``d_i *= s_scale`` (type M), ``w_i`` kept. Ties (equal S, e.g. when every ``y`` is 0)
+   go to O, then I, then D: a tie carries no evidence for moving.
+
+Because ``log10`` is monotonic, the choice in step 5 is the level of least mean
+``y^2``; S itself is computed once per determination, for the trace.
+
+**How many updates, 7 or 8.** Round 1 experiments around the start itself, so after
+``k`` rounds the weights have had ``k`` updates and lie in
+``w0 (1 - d0)^k .. w0 (1 + d0)^k``; the centre weights of round ``k`` have had only
+``k - 1``. The paper states 8 rounds and reports extremes 0.781 = 100 * 0.5^7 and
+19477 = 1140 * 1.5^7, which are 7-update values: either what it plots is the centre of
+its 8th round (equivalently the result of ``iterations=7`` here: the paper counts the
+round at ``W_fixed`` as an iteration whose outcome is never applied), or the 8th
+update was a type M (``w`` kept after 7 moves in one direction). The benchmark
+(``uvms-bench taguchi``) counts both on seeded problems; see its ``extremes``
+output. The default here stays the paper's stated 8 rounds with all 8 updates applied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from time import perf_counter
+
+import numpy as np
+
+from allocation.wpi import weighted_pseudoinverse
+
+from .arrays import basic_factors, three_level_array
+
+#: Level multiplier sign per 0-based symbol: 0 = I (+d), 1 = O (0), 2 = D (-d).
+SYMBOL_SIGN = np.array([1.0, 0.0, -1.0])
+#: Update type per 0-based symbol of the best level.
+SYMBOL_TYPE = np.array(["L", "M", "S"])
+#: Order in which levels are compared, so that ties go to O, then I, then D.
+_CHOICE_SYMBOL = np.array([1, 0, 2], dtype=np.int8)
+_CHOICE_SIGN = SYMBOL_SIGN[_CHOICE_SYMBOL]
+_TINY = np.finfo(float).tiny
+
+
+@dataclass(frozen=True)
+class Trace:
+    """What one determination did, round by round (``k`` rounds, ``n`` variables).
+
+    Attributes
+    ----------
+    weights : ndarray, shape (k + 1, n)
+        Row 0 the start, row ``r`` the weights after ``r`` updates; row ``k`` is the
+        determined weighting matrix diagonal (dimensionless, only ratios matter).
+    d : ndarray, shape (k + 1, n)
+        Search-range widths, same rows.
+    levels : ndarray of int8, shape (k, n)
+        Best level (0-based symbol: 0 = I, 1 = O, 2 = D) of every variable per round.
+    sn : ndarray, shape (k, n, 3)
+        Sensitivity S (dB) of every level, symbol order [I, O, D] on the last axis.
+    best_y : ndarray, shape (k,)
+        Least ``y`` among the round's experiments (the objective's unit, e.g. (N m)^2).
+    best_weights : ndarray, shape (n,)
+        Weights of the experiment of least ``y`` over all rounds.
+    best_tau : ndarray, shape (n,)
+        Its efforts ``WPI(best_weights) b``.
+    """
+
+    weights: np.ndarray
+    d: np.ndarray
+    levels: np.ndarray
+    sn: np.ndarray
+    best_y: np.ndarray
+    best_weights: np.ndarray
+    best_tau: np.ndarray
+
+    @property
+    def iterations(self) -> int:
+        """Rounds completed."""
+        return self.levels.shape[0]
+
+    @property
+    def types(self) -> np.ndarray:
+        """Update type ``"L"``, ``"S"`` or ``"M"`` per round and variable, shape (k, n)."""
+        return SYMBOL_TYPE[self.levels]
+
+
+class SearchPlan:
+    """The constants of the search for ``n`` variables on one orthogonal array.
+
+    Built once (an allocator caches one per ``n``), so a determination does only the
+    per-round arithmetic.
+
+    Parameters
+    ----------
+    n : int
+        Number of variables (actuators), at most the array's column count.
+    array : str
+        Orthogonal array name, e.g. ``"L27"``.
+    s_scale : float
+        Factor on ``d`` for type M, in (0, 1).
+
+    Raises
+    ------
+    ValueError
+        Naming ``array`` if it is unknown or has fewer than ``n`` columns.
+    """
+
+    def __init__(self, n: int, array: str = "L27", s_scale: float = 0.5) -> None:
+        k = basic_factors(array)
+        columns = (3**k - 1) // 2
+        if not 1 <= n <= columns:
+            raise ValueError(f"array {array} has {columns} columns, too few for {n} variables "
+                             "(one per actuator); choose a larger array or array='auto'")
+        self.n = n
+        self.array_name = array
+        self.s_scale = float(s_scale)
+        self.array = three_level_array(k, n)
+        runs = self.array.shape[0]
+        #: (runs, n) level sign: experiment weights are ``w * (1 + d * signs)``.
+        self.signs = SYMBOL_SIGN[self.array]
+        # indicator[N, c * n + i] = 1 when run N has variable i at the level compared c-th
+        # (order O, I, D), so ``(y**2) @ indicator`` is every level sum in one product.
+        choice_of_symbol = np.argsort(_CHOICE_SYMBOL)
+        onehot = np.zeros((runs, 3, n))
+        onehot[np.arange(runs)[:, None], choice_of_symbol[self.array], np.arange(n)[None, :]] = 1.0
+        self.indicator = onehot.reshape(runs, 3 * n)
+        self.runs_per_level = runs // 3
+        self.step_sign = _CHOICE_SIGN
+        self.d_factor = np.array([self.s_scale, 1.0, 1.0])
+
+    def determine(self, A: np.ndarray, b: np.ndarray, w0: np.ndarray, d0: np.ndarray,
+                  iterations: int, counted: np.ndarray, *,
+                  lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                  penalty: float = 0.0, deadline: float | None = None) -> Trace:
+        """Run one determination.
+
+        Parameters
+        ----------
+        A : ndarray, shape (m, n), full row rank
+        b : ndarray, shape (m,)
+        w0 : ndarray, shape (n,)
+            Start weights, positive.
+        d0 : ndarray, shape (n,)
+            Start widths, in (0, 1).
+        iterations : int
+            Rounds, at least 1.
+        counted : ndarray, shape (n,)
+            ``y = counted @ tau**2``: 1 on the counted actuators, 0 elsewhere (or costs).
+        lower, upper : ndarray, shape (n,), optional
+            Bounds for the penalty; used only when ``penalty > 0``.
+        penalty : float
+            ``y += penalty * sum(excess**2)``, excess = how far ``tau`` leaves
+            ``[lower, upper]``; 0 is the paper's objective.
+        deadline : float, optional
+            Seconds after the call's start past which no further round starts; at
+            least one round always runs.
+
+        Returns
+        -------
+        Trace
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            If ``A`` is rank deficient (singular ``A W^-1 A^T``).
+        """
+        start = perf_counter()
+        n = self.n
+        signs, indicator = self.signs, self.indicator
+        step_sign, d_factor = self.step_sign, self.d_factor
+        weights = np.empty((iterations + 1, n))
+        widths = np.empty((iterations + 1, n))
+        choices = np.empty((iterations, n), dtype=np.intp)
+        level_means = np.empty((iterations, 3 * n))
+        best_y = np.empty(iterations)
+        w = weights[0] = w0
+        d = widths[0] = d0
+        best = math.inf
+        best_weights = best_tau = None
+        penalised = penalty > 0.0
+        done = iterations
+        for it in range(iterations):
+            experiments = w * (1.0 + d * signs)
+            tau = weighted_pseudoinverse(A, b, experiments)
+            y = (tau * tau) @ counted
+            if penalised:
+                excess = np.maximum(tau - upper, lower - tau)
+                np.maximum(excess, 0.0, out=excess)
+                y += penalty * np.einsum("ij,ij->i", excess, excess)
+            j = y.argmin()
+            best_y[it] = y[j]
+            if y[j] < best:
+                best, best_weights, best_tau = y[j], experiments[j], tau[j]
+            means = (y * y) @ indicator
+            level_means[it] = means
+            choice = means.reshape(3, n).argmin(axis=0)
+            choices[it] = choice
+            w = weights[it + 1] = w * (1.0 + d * step_sign[choice])
+            d = widths[it + 1] = d * d_factor[choice]
+            if deadline is not None and perf_counter() - start > deadline:
+                done = it + 1
+                break
+        if done < iterations:
+            weights, widths = weights[:done + 1], widths[:done + 1]
+            choices, level_means, best_y = choices[:done], level_means[:done], best_y[:done]
+        # S/N of every level, floored against y = 0, back to symbol order [I, O, D].
+        means = np.maximum(level_means / self.runs_per_level, _TINY).reshape(done, 3, n)
+        sn = -10.0 * np.log10(means)[:, np.argsort(_CHOICE_SYMBOL)].transpose(0, 2, 1)
+        return Trace(weights, widths, _CHOICE_SYMBOL[choices], sn, best_y,
+                     best_weights.copy(), best_tau.copy())
+
+
+def determine_looped(A: np.ndarray, b: np.ndarray, w0, d0, iterations: int, counted,
+                     array: str = "L27", s_scale: float = 0.5) -> np.ndarray:
+    """The same search written plainly: one pseudoinverse call per experiment.
+
+    The reference for tests and the benchmark's "216 single calls" side: Python loops
+    over rounds, experiments, variables and levels, the S/N computed with ``log10`` as
+    the paper writes it. Paper objective only, no deadline.
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, n)
+    b : ndarray, shape (m,)
+    w0, d0 : sequence of float, length n
+        Start weights and widths.
+    iterations : int
+    counted : sequence of int
+        Indices of the actuators whose squared efforts sum to ``y``.
+    array : str
+    s_scale : float
+
+    Returns
+    -------
+    ndarray, shape (iterations + 1, n)
+        The weights trace, as :attr:`Trace.weights`.
+    """
+    n = len(w0)
+    table = three_level_array(basic_factors(array), n).tolist()
+    w, d = [float(x) for x in w0], [float(x) for x in d0]
+    trace = [list(w)]
+    for _ in range(iterations):
+        y = []
+        for row in table:
+            weights = np.array([w[i] * (1.0 + d[i] * float(SYMBOL_SIGN[row[i]]))
+                                for i in range(n)])
+            tau = weighted_pseudoinverse(A, b, weights)
+            y.append(sum(float(tau[i]) ** 2 for i in counted))
+        for i in range(n):
+            sn = {}
+            for symbol in (1, 0, 2):  # O, I, D: ties keep the first
+                squares = [y[r] ** 2 for r, row in enumerate(table) if row[i] == symbol]
+                sn[symbol] = -10.0 * math.log10(max(sum(squares) / len(squares), _TINY))
+            best = max(sn, key=sn.get)
+            if best == 0:
+                w[i] *= 1.0 + d[i]
+            elif best == 2:
+                w[i] *= 1.0 - d[i]
+            else:
+                d[i] *= s_scale
+        trace.append(list(w))
+    return np.array(trace)
