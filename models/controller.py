@@ -1,0 +1,98 @@
+"""The computed-torque PD controller and its allocation step [paper, Eq. 19; Cheng et al. 2003].
+
+Each control step, on the controller's (nominal) model at the measured configuration::
+
+    u = M_u (q_u''_d + K_D e' + K_P e) + D_u q_u' + f_V(qV') e4,     e = q_u,d - q_u
+
+with ``f_V`` the nominal valve friction, then ``tau_r`` from the allocation problem
+``A = Gamma^T``, ``b = u``, cost 1 on the joints and 0 on the vehicle, box bounds from
+the thrusters and the joint limits. The allocator's :meth:`allocate` (the search, for
+searching allocators) runs every ``search_every`` steps and :meth:`reallocate` on the
+others.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from allocation import Allocation, AllocationProblem, Allocator
+
+from .model import ACTUATOR_NAMES, UvmsModel, compute_dynamics, compute_kinematics
+from .thrusters import ThrusterModel
+
+
+def allocation_bounds(model: UvmsModel) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds of ``tau_r`` (12,): the thrusters' outer wrench box, then the joint limits."""
+    p = model.params
+    lower, upper = ThrusterModel(p).wrench_box()
+    joints = np.array(p["control.joint_torque_max"] * 2, dtype=float)
+    return np.concatenate([lower, -joints]), np.concatenate([upper, joints])
+
+
+def valve_friction(qdV: float, coulomb: float, viscous: float, stribeck: float) -> float:
+    """``tau_c tanh(qV'/v_s) + b_V qV'`` (N m) at valve speed ``qdV`` (rad/s)."""
+    return coulomb * math.tanh(qdV / stribeck) + viscous * qdV
+
+
+class Controller:
+    """Computed-torque PD on the nominal model, allocation through the interface only.
+
+    Parameters
+    ----------
+    model : UvmsModel
+        The controller's model (nominal parameters; never the plant's).
+    allocator : Allocator
+    search_every : int
+        Call ``allocator.allocate`` every this many steps (the search period over the
+        control step), ``reallocate`` otherwise.
+    """
+
+    def __init__(self, model: UvmsModel, allocator: Allocator, search_every: int) -> None:
+        if search_every < 1:
+            raise ValueError(f"search_every must be >= 1, got {search_every!r}")
+        p = model.params
+        self.model = model
+        self.data = model.create_data()
+        self.allocator = allocator
+        self.search_every = int(search_every)
+        self.kp = np.array(p["control.kp"], dtype=float)
+        self.kd = np.array(p["control.kd"], dtype=float)
+        self.cost = np.array([p["control.vehicle_cost"]] * 6 + [p["control.joint_cost"]] * 6,
+                             dtype=float)
+        self.lower, self.upper = allocation_bounds(model)
+        self.names = ACTUATOR_NAMES
+        self._previous_tau: np.ndarray | None = None
+
+    def demand(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
+               qdd_d: np.ndarray, time: float | None = None) -> np.ndarray:
+        """The generalized force ``u`` (4,) at measured ``q``, ``qd``; fills ``self.data``."""
+        model, data = self.model, self.data
+        compute_kinematics(model, data, q, time)
+        compute_dynamics(model, data)
+        acceleration = qdd_d + self.kd * (qd_d - qd) + self.kp * (q_d - q)
+        u = data.M_u @ acceleration + data.D_u @ qd
+        u[3] += valve_friction(qd[3], model.valve_coulomb, model.valve_viscous,
+                               model.valve_stribeck)
+        return u
+
+    def step(self, k: int, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
+             qdd_d: np.ndarray, time: float | None = None) -> tuple[Allocation, np.ndarray, bool]:
+        """One control step ``k``: demand, problem, allocation.
+
+        Returns
+        -------
+        allocation : Allocation
+        u : ndarray, shape (4,)
+        searched : bool
+            Whether this step called ``allocate`` (a search) rather than ``reallocate``.
+        """
+        u = self.demand(q, qd, q_d, qd_d, qdd_d, time)
+        problem = AllocationProblem(self.data.Gamma.T, u, self.cost, self.lower, self.upper,
+                                    self.names)
+        searched = k % self.search_every == 0
+        call = self.allocator.allocate if searched else self.allocator.reallocate
+        allocation = call(problem, self._previous_tau)
+        self._previous_tau = allocation.tau
+        return allocation, u, searched

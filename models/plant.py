@@ -1,0 +1,173 @@
+"""The simulated UVMS (the "real robot"), with the paper's error sources in it only.
+
+State ``q_u``, ``q_u'``; ``q_all`` follows by inverse kinematics on the plant's own
+(perturbed) geometry, so the closure constraints hold at every step. One fixed step::
+
+    (M_u + h D_lin) dv = h (Gamma^T tau_act - D_u (q_u' - current) - f_V - tau_joint_friction)
+    q_u' += dv,  q_u += h q_u'
+
+(semi-implicit Euler: ``D_lin`` adds the slopes of the friction laws, so the stiff
+``tanh`` friction of the valve and joints stays stable at millisecond steps).
+``M_u``, ``D_u`` and ``Gamma`` are the plant's.
+
+Error sources, each with an off switch in ``[plant.*]``:
+
+* joint friction that grows with load: ``(c + mu |tau|) tanh(q'/v_s)`` per joint;
+* backlash: encoders (motor side) lead the links by ``gap/2 tanh(tau/tau_b)``; the
+  controller's valve angle comes from the working arm's encoders through the nominal
+  forward kinematics;
+* thruster gain error: thruster ``i`` produces ``(1 + g_i)`` times its command;
+* link-length error: the real arms' links are off by ``N(0, std)``;
+* a steady current dragging on the vehicle;
+* valve rust: the real valve's Coulomb friction is a multiple of the nominal.
+
+All randomness comes from the ``numpy.random.Generator`` handed in (seeded by the caller),
+drawn in a fixed order whatever is switched off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .controller import valve_friction
+from .errors import ConfigurationError, DivergenceError
+from .model import UvmsModel, compute_dynamics, compute_kinematics, tool_pose
+from .thrusters import ThrusterModel
+
+
+class Plant:
+    """The simulated UVMS.
+
+    Parameters
+    ----------
+    nominal : UvmsModel
+        The nominal model (the controller's); the plant perturbs its own copy and uses
+        the nominal geometry only inside its sensor model (encoder forward kinematics).
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, nominal: UvmsModel, rng: np.random.Generator) -> None:
+        p = nominal.params
+        length_noise = rng.normal(0.0, 1.0, size=(2, 3))
+        gain_noise = rng.normal(0.0, 1.0, size=4)
+        lengths = np.array(nominal.link_lengths)
+        if p["plant.link_length.enabled"]:
+            lengths = lengths + p["plant.link_length.std"] * length_noise
+        self.model = UvmsModel.from_params(p, link_lengths=lengths)
+        self.data = self.model.create_data()
+        self.nominal = nominal
+        self.thrusters = ThrusterModel(p)
+        self.thruster_gain = (1.0 + p["plant.thruster_gain.std"] * gain_noise
+                              if p["plant.thruster_gain.enabled"] else np.ones(4))
+        on = p["plant.joint_friction.enabled"]
+        self.friction_coulomb = p["plant.joint_friction.coulomb"] if on else 0.0
+        self.friction_load = p["plant.joint_friction.load_coefficient"] if on else 0.0
+        self.friction_stribeck = p["plant.joint_friction.stribeck_velocity"]
+        on = p["plant.backlash.enabled"]
+        self.backlash_half_gap = 0.5 * math.radians(p["plant.backlash.gap_deg"]) if on else 0.0
+        self.backlash_scale = p["plant.backlash.load_scale"]
+        self.current = (np.array(p["plant.current.velocity"], dtype=float)
+                        if p["plant.current.enabled"] else np.zeros(2))
+        self.vehicle_drag = np.array(p["vehicle.linear_drag"], dtype=float)
+        scale = p["plant.valve_rust.coulomb_scale"] if p["plant.valve_rust.enabled"] else 1.0
+        self.valve_coulomb = self.model.valve_coulomb * scale
+        self.step_size = float(p["simulation.plant_step"])
+        self.q = np.zeros(4)
+        self.qd = np.zeros(4)
+        self.thruster_state = self.thrusters.commands(np.zeros(6))
+        self.joint_torque = np.zeros(6)
+        self.applied = np.zeros(12)
+
+    def reset(self, q_u: np.ndarray, qd_u: np.ndarray | None = None) -> None:
+        """Start from ``q_u`` (4,) at rest (or at ``qd_u``); thrusters at their hover commands."""
+        self.q = np.array(q_u, dtype=float)
+        self.qd = np.zeros(4) if qd_u is None else np.array(qd_u, dtype=float)
+        self.thruster_state = self.thrusters.commands(np.zeros(6))
+        self.joint_torque = np.zeros(6)
+
+    def update(self, time: float) -> None:
+        """Configuration, Jacobians and dynamics of the current state into ``self.data``.
+
+        Raises
+        ------
+        DivergenceError
+            If the state left the arms' workspace (or is singular, or not finite).
+        """
+        try:
+            compute_kinematics(self.model, self.data, self.q, time)
+        except ConfigurationError as exc:
+            raise DivergenceError(f"run diverged at t = {time:.4f} s: {exc}") from exc
+        compute_dynamics(self.model, self.data)
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller sees: ``(q_u, q_u')``, each (4,).
+
+        Vehicle pose and all velocities are exact; the valve angle comes from the working
+        arm's encoders (link angle plus backlash) through the nominal forward kinematics,
+        projected on the valve.
+        """
+        q_all = self.data.q_all
+        x, y, psi = self.q[0], self.q[1], self.q[2]
+        lead = self.backlash_half_gap
+        if lead:
+            scale = self.backlash_scale
+            encoders = [q_all[3 + j] + lead * math.tanh(self.joint_torque[j] / scale)
+                        for j in range(3)]
+        else:
+            encoders = [q_all[3], q_all[4], q_all[5]]
+        px, py, _ = tool_pose(self.nominal, 0, x, y, psi, *encoders)
+        cx, cy = self.nominal.valve_centre
+        seen = math.atan2(py - cy, px - cx)
+        qV = self.q[3]
+        measured = self.q.copy()
+        measured[3] = qV + (seen - qV + math.pi) % (2.0 * math.pi) - math.pi
+        return measured, self.qd.copy()
+
+    def thrust(self, tau_vehicle: np.ndarray, commands: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Thruster commands and the body wrench (6,) they really produce.
+
+        ``commands`` (8,) as the allocator gave them, or None for the least-norm
+        commands of ``tau_vehicle``; limits and tilt rate applied, then the gain error.
+        """
+        if commands is None:
+            commands = self.thrusters.commands(tau_vehicle)
+        held = self.thrusters.saturate(commands, self.thruster_state, self.step_size)
+        self.thruster_state = held
+        real = held.copy()
+        real[:4] *= self.thruster_gain
+        return commands, self.thrusters.wrench(real)
+
+    def step(self, tau: np.ndarray, commands: np.ndarray | None = None) -> np.ndarray:
+        """Advance one plant step under commanded ``tau`` (12,). Returns the thruster commands.
+
+        Call :meth:`update` first (the step uses the current ``Gamma``, ``M_u``, ``D_u``).
+        """
+        data, h = self.data, self.step_size
+        G = data.Lambda[3:9]
+        joint_speed = G @ self.qd
+        load = self.friction_coulomb + self.friction_load * np.abs(tau[6:12])
+        slip = np.tanh(joint_speed / self.friction_stribeck)
+        commands, wrench = self.thrust(tau[:6], commands)
+        applied = self.applied
+        applied[:6] = wrench
+        applied[6:] = tau[6:12] - load * slip
+        self.joint_torque = tau[6:12].copy()
+        force = data.Gamma.T @ applied - data.D_u @ self.qd
+        # Current: the vehicle's drag acts on its velocity relative to the water.
+        c, s = math.cos(self.q[2]), math.sin(self.q[2])
+        ux, uy = c * self.current[0] + s * self.current[1], -s * self.current[0] + c * self.current[1]
+        fx, fy = self.vehicle_drag[0] * ux, self.vehicle_drag[1] * uy
+        force[0] += c * fx - s * fy
+        force[1] += s * fx + c * fy
+        model = self.model
+        qdV = self.qd[3]
+        force[3] -= valve_friction(qdV, self.valve_coulomb, model.valve_viscous, model.valve_stribeck)
+        # Slopes of the friction laws for the semi-implicit step.
+        stiff = data.D_u + (G.T * (load * (1.0 - slip * slip) / self.friction_stribeck)) @ G
+        sech2 = 1.0 - math.tanh(qdV / model.valve_stribeck) ** 2
+        stiff[3, 3] += self.valve_coulomb * sech2 / model.valve_stribeck + model.valve_viscous
+        self.qd = self.qd + np.linalg.solve(data.M_u + h * stiff, h * force)
+        self.q = self.q + h * self.qd
+        return commands

@@ -1,0 +1,180 @@
+"""Four tilting thrusters in X configuration (DESIGN section 4, [chosen] geometry).
+
+Thruster ``i`` sits at ``r_i = R (cos b_i, sin b_i, 0)`` in the body frame and pushes
+``f_i`` (N, signed: the propeller reverses) along ``cos(alpha_i) t_i + sin(alpha_i) e_z``
+with the tangential ``t_i = (-sin b_i, cos b_i, 0)``. With ``h_i = f_i cos alpha_i``
+(horizontal) and ``v_i = f_i sin alpha_i`` (vertical) the body wrench is::
+
+    Fx = -sum h_i sin b_i    Fy = sum h_i cos b_i    Mz = R sum h_i
+    Fz =  sum v_i - offset   Mx = R sum v_i sin b_i  My = -R sum v_i cos b_i
+
+``offset`` is the optional buoyancy offset: vertical thrust the thrusters must add
+before any ``Fz`` is left for the task. Commands are ``[f_1..f_4, alpha_1..alpha_4]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import Params, load_params
+
+COMMAND_NAMES: tuple[str, ...] = ("f1", "f2", "f3", "f4", "alpha1", "alpha2", "alpha3", "alpha4")
+
+
+class ThrusterModel:
+    """Numpy thruster model: commands -> wrench, wrench -> least-norm commands, limits.
+
+    Parameters
+    ----------
+    params : Params, optional
+
+    Attributes
+    ----------
+    max_thrust : float
+        Per-thruster limit ``|f_i|`` (N); ``h_i^2 + v_i^2 <= max_thrust^2``.
+    max_tilt : float
+        ``|alpha_i|`` limit (rad).
+    max_tilt_rate : float
+        ``|alpha_i'|`` limit (rad/s).
+    buoyancy_offset : float
+        N, see the module docstring.
+    horizontal, vertical : ndarray, shape (3, 4)
+        ``[Fx, Fy, Mz] = horizontal @ h`` and ``[Fz + offset, Mx, My] = vertical @ v``.
+    """
+
+    def __init__(self, params: Params | None = None) -> None:
+        p = load_params(params)
+        angles = np.radians(np.array(p["thrusters.arm_angles_deg"], dtype=float))
+        radius = float(p["thrusters.radius"])
+        sb, cb = np.sin(angles), np.cos(angles)
+        self.radius = radius
+        self.arm_angles = angles
+        self.max_thrust = float(p["thrusters.max_thrust"])
+        self.max_tilt = math.radians(p["thrusters.max_tilt_deg"])
+        self.max_tilt_rate = math.radians(p["thrusters.max_tilt_rate_deg_per_s"])
+        self.buoyancy_offset = float(p["thrusters.buoyancy_offset"])
+        self.command_cost_weight = float(p["thrusters.command_cost"])
+        self.horizontal = np.array([-sb, cb, radius * np.ones(4)])
+        self.vertical = np.array([np.ones(4), radius * sb, -radius * cb])
+        # Least-norm inverses of the two groups (full row rank in X configuration).
+        self._horizontal_pinv = np.linalg.pinv(self.horizontal)
+        self._vertical_pinv = np.linalg.pinv(self.vertical)
+        for matrix in (self.horizontal, self.vertical, self._horizontal_pinv, self._vertical_pinv):
+            matrix.setflags(write=False)
+
+    def wrench_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Outer box of the body wrench over ``|f_i| <= max_thrust``: ``(lower, upper)``, each (6,).
+
+        Order ``[Fx, Fy, Fz, Mx, My, Mz]``. For ``Fx``, ``Fy`` the bound is
+        ``4 max_thrust sin 45 deg`` = 145.6 N in X configuration [paper]; ``Fz`` is shifted
+        by the buoyancy offset. An outer approximation: each component alone is reachable,
+        not every combination.
+        """
+        fmax = self.max_thrust
+        reach = fmax * np.concatenate([np.abs(self.horizontal[:2]).sum(axis=1),
+                                       np.abs(self.vertical).sum(axis=1),
+                                       [np.abs(self.horizontal[2]).sum()]])
+        lower, upper = -reach, reach.copy()
+        lower[2] -= self.buoyancy_offset
+        upper[2] -= self.buoyancy_offset
+        return lower, upper
+
+    def wrench(self, commands: np.ndarray) -> np.ndarray:
+        """Body wrench ``[Fx, Fy, Fz, Mx, My, Mz]`` (N, N m) of commands, shape (8,) or (T, 8)."""
+        commands = np.asarray(commands, dtype=float)
+        f, alpha = commands[..., :4], commands[..., 4:]
+        h, v = f * np.cos(alpha), f * np.sin(alpha)
+        horizontal = h @ self.horizontal.T
+        vertical = v @ self.vertical.T
+        vertical[..., 0] -= self.buoyancy_offset
+        return np.stack([horizontal[..., 0], horizontal[..., 1], vertical[..., 0],
+                         vertical[..., 1], vertical[..., 2], horizontal[..., 2]], axis=-1)
+
+    def commands(self, wrench: np.ndarray) -> np.ndarray:
+        """Least-norm commands for a body wrench, shape (6,) or (T, 6) -> (8,) or (T, 8).
+
+        Horizontal and vertical thrust components are each the least-norm solution of
+        their three equations; then ``f_i = +-hypot(h_i, v_i)`` with the sign of ``h_i``
+        and ``alpha_i = atan(v_i / h_i)`` in ``[-90, 90]`` deg. Limits are not applied
+        (see :meth:`saturate`).
+        """
+        wrench = np.asarray(wrench, dtype=float)
+        h = wrench[..., [0, 1, 5]] @ self._horizontal_pinv.T
+        vertical = wrench[..., [2, 3, 4]].copy()
+        vertical[..., 0] += self.buoyancy_offset
+        v = vertical @ self._vertical_pinv.T
+        sign = np.where(h < 0.0, -1.0, 1.0)
+        return np.concatenate([sign * np.hypot(h, v), np.arctan2(sign * v, sign * h)], axis=-1)
+
+    def saturate(self, commands: np.ndarray, previous: np.ndarray | None = None,
+                 dt: float | None = None) -> np.ndarray:
+        """Commands clipped to the thrust and tilt limits, and to the tilt rate from ``previous``."""
+        commands = np.array(commands, dtype=float)
+        commands[..., :4] = np.clip(commands[..., :4], -self.max_thrust, self.max_thrust)
+        alpha = np.clip(commands[..., 4:], -self.max_tilt, self.max_tilt)
+        if previous is not None and dt is not None:
+            step = self.max_tilt_rate * dt
+            alpha = np.clip(alpha, previous[..., 4:] - step, previous[..., 4:] + step)
+        commands[..., 4:] = alpha
+        return commands
+
+
+class ThrusterActuatorModel:
+    """The thrusters as an :class:`allocation.actuators.ActuatorModel` for ``nlp:ipopt``.
+
+    The NLP allocator optimises the eight commands together with the joint torques;
+    the commands produce ``tau[0:6]`` exactly through the nonlinear map of the module
+    docstring, within ``|f_i| <= max_thrust``, ``|alpha_i| <= max_tilt`` and the tilt
+    rate ``|alpha_i - alpha_i,previous| / dt <= max_tilt_rate``.
+
+    The time between calls is the allocator's ``dt`` option (``make_allocator("nlp:ipopt",
+    actuator_model=..., dt=plant_step)``), handed to :meth:`constraints` by the NLP.
+
+    Parameters
+    ----------
+    params : Params, optional
+    """
+
+    def __init__(self, params: Params | None = None) -> None:
+        self.thrusters = ThrusterModel(params)
+        t = self.thrusters
+        self.indices: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+        self.command_names: tuple[str, ...] = COMMAND_NAMES
+        self.command_lower = np.array([-t.max_thrust] * 4 + [-t.max_tilt] * 4)
+        self.command_upper = np.array([t.max_thrust] * 4 + [t.max_tilt] * 4)
+
+    def effort(self, commands):
+        """CasADi column (6, 1): body wrench ``[Fx, Fy, Fz, Mx, My, Mz]`` of ``commands``."""
+        import casadi as ca
+
+        t = self.thrusters
+        f, alpha = commands[0:4], commands[4:8]
+        h = f * ca.cos(alpha)
+        v = f * ca.sin(alpha)
+        horizontal = ca.mtimes(ca.DM(t.horizontal), h)
+        vertical = ca.mtimes(ca.DM(t.vertical), v)
+        return ca.vertcat(horizontal[0], horizontal[1], vertical[0] - t.buoyancy_offset,
+                          vertical[1], vertical[2], horizontal[2])
+
+    def constraints(self, commands, previous_commands, dt):
+        """Tilt-rate limits: ``(alpha - alpha_previous) / dt`` within ``+-max_tilt_rate``.
+
+        ``dt`` is the allocator's (a CasADi parameter); dividing by it, rather than
+        multiplying the rate, keeps the constraint finite when rate limits are off
+        (``dt = inf``).
+        """
+        rate = self.thrusters.max_tilt_rate
+        g = (commands[4:8] - previous_commands[4:8]) / dt
+        return g, np.full(4, -rate), np.full(4, rate)
+
+    def command_cost(self, commands):
+        """``command_cost * sum(commands^2)``: a small tie-break for unique commands."""
+        import casadi as ca
+
+        return self.thrusters.command_cost_weight * ca.sumsqr(commands)
+
+    def initial_commands(self) -> np.ndarray:
+        """Least-norm commands of a zero task wrench (hovering against the offset)."""
+        return self.thrusters.commands(np.zeros(6))
