@@ -331,8 +331,9 @@ class TaguchiAllocator(Allocator):
                 info: dict) -> Outcome:
         # As `wpi`: an ill-conditioned A can leave the closed form off the demand; the
         # least-squares form then says whether the demand is reachable at all.
-        if demand_met(problem, problem.residual(tau)):
-            return Outcome(tau, Status.SUBOPTIMAL, info)
+        residual = problem.residual(tau)
+        if demand_met(problem, residual):
+            return Outcome(tau, Status.SUBOPTIMAL, info, residual)
         tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
         met = demand_met(problem, problem.residual(tau))
         return Outcome(tau, Status.SUBOPTIMAL if met else Status.INFEASIBLE, info)

@@ -195,9 +195,10 @@ class SearchPlan:
         penalised = penalty > 0.0
         done = iterations
         for it in range(iterations):
-            experiments = w * (1.0 + d * signs)
+            # w + (w d) s rather than w (1 + d s): one (runs, n) operation fewer.
+            experiments = w + (w * d) * signs
             tau = weighted_pseudoinverse(A, b, experiments)
-            y = (tau * tau) @ counted
+            y = np.square(tau).dot(counted)
             if penalised:
                 excess = np.maximum(tau - upper, lower - tau)
                 np.maximum(excess, 0.0, out=excess)
@@ -206,11 +207,11 @@ class SearchPlan:
             best_y[it] = y[j]
             if y[j] < best:
                 best, best_weights, best_tau = y[j], experiments[j], tau[j]
-            means = (y * y) @ indicator
+            means = np.square(y).dot(indicator)
             level_means[it] = means
             choice = means.reshape(3, n).argmin(axis=0)
             choices[it] = choice
-            w = weights[it + 1] = w * (1.0 + d * step_sign[choice])
+            w = weights[it + 1] = w + (w * d) * step_sign[choice]
             d = widths[it + 1] = d * d_factor[choice]
             if deadline is not None and perf_counter() - start > deadline:
                 done = it + 1

@@ -1,0 +1,181 @@
+"""``uvms-bench taguchi``: the paper's Taguchi search against the exact optimum.
+
+On the seeded UVMS-shaped problems of ``uvms-bench solvers``, per mode of the search
+and for ``W_fixed`` alone (``wpi``): microseconds per determination (one
+``allocate``: the rounds plus applying the weights), the relative gap of its ``y``
+(sum of squared joint torques) to the exact optimum of the same objective from
+``qp`` (without bounds, as the paper's objective ignores them, and with bounds), and
+the share of results that break a bound. In the same run, interleaved, a plain
+Python loop of the determination's 216 single weighted-pseudoinverse calls, against
+the batched determination. Last, how far the weights of each variable moved, to
+tell which reading of the paper's "8 iterations" its reported extremes support.
+"""
+
+from __future__ import annotations
+
+import argparse
+from time import perf_counter
+
+import numpy as np
+
+from allocation import AllocationProblem, make_allocator, w_fixed
+from allocation.base import within_bounds
+from allocation.wpi import weighted_pseudoinverse
+from taguchi import TaguchiAllocator
+
+from .problems import uvms_like_problems
+from .report import check_writable, format_table, percentile, write_json
+
+TINY = 1e-12
+MODES = {
+    "taguchi (paper)": {},
+    "taguchi return_best": {"return_best": True},
+    "taguchi 7 iterations": {"iterations": 7},
+    "taguchi limit_aware": {"objective": "limit_aware"},
+    "taguchi limit_aware+best": {"objective": "limit_aware", "return_best": True},
+}
+FIXED = "wpi (W_fixed)"
+LOOP = "loop of 216 single calls"
+PAPER_EXTREMES = {"w_z min": 0.781, "joint max": 19477.0}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``uvms-bench taguchi``."""
+    parser.add_argument("--count", type=int, default=200, help="problems (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
+    parser.add_argument("--repeat", type=int, default=20,
+                        help="timed determinations per problem and mode (default 20)")
+    parser.add_argument("--json", dest="json_path", default=None, help="write results here")
+
+
+def _experiment_weights(allocator: TaguchiAllocator, info: dict) -> np.ndarray:
+    """The (rounds * runs, n) weights of every experiment a determination evaluated."""
+    signs = allocator.prepare(info["weights"].shape[1]).signs
+    rounds = info["iterations"]
+    return (info["weights"][:rounds, None, :]
+            * (1.0 + info["d"][:rounds, None, :] * signs)).reshape(-1, signs.shape[1])
+
+
+def _loop(A: np.ndarray, b: np.ndarray, experiments: np.ndarray) -> None:
+    for weights in experiments:
+        weighted_pseudoinverse(A, b, weights)
+
+
+def _gaps(values: list[float], optimum: list[float], indices: list[int]) -> list[float]:
+    return [(values[i] - optimum[i]) / max(optimum[i], TINY) for i in indices]
+
+
+def _extremes(traces: np.ndarray, types: np.ndarray) -> dict:
+    """How far the weights moved: the 7-update against the 8-update reading."""
+    start = traces[0, 0]
+    rounds = types.shape[1]
+    final, centre = traces[:, -1], traces[:, -2]
+    one_way = {kind: float(((types == kind).all(axis=1)).any(axis=1).mean()) for kind in "LS"}
+    then_m = {kind: float((((types[:, :-1] == kind).all(axis=1)) & (types[:, -1] == "M"))
+                          .any(axis=1).mean()) for kind in "LS"}
+    return {
+        "rounds": rounds,
+        "final_max": float(final[:, 6:].max()), "final_w_z_min": float(final[:, 2].min()),
+        "last_centre_max": float(centre[:, 6:].max()),
+        "last_centre_w_z_min": float(centre[:, 2].min()),
+        "joint_bound_k": float(start[6] * 1.5**rounds),
+        "joint_bound_k_minus_1": float(start[6] * 1.5 ** (rounds - 1)),
+        "w_z_bound_k": float(start[2] * 0.5**rounds),
+        "w_z_bound_k_minus_1": float(start[2] * 0.5 ** (rounds - 1)),
+        "share_all_L_some_variable": one_way["L"], "share_all_S_some_variable": one_way["S"],
+        "share_L_then_M_some_variable": then_m["L"], "share_S_then_M_some_variable": then_m["S"],
+    }
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Run the benchmark, print its tables and return the JSON-able results."""
+    if args.count < 1 or args.repeat < 1:
+        raise ValueError("--count and --repeat must be >= 1")
+    check_writable(args.json_path)
+    problems = uvms_like_problems(args.count, args.seed)
+    exact = make_allocator("qp")
+    free_optimum, bounded_optimum, bounded_ok = [], [], []
+    for problem in problems:
+        free = AllocationProblem(problem.A, problem.b, problem.cost)
+        free_optimum.append(exact.allocate(free).objective)
+        bounded = exact.allocate(problem)
+        bounded_optimum.append(bounded.objective)
+        bounded_ok.append(bounded.status.value == "optimal")
+    reachable = [i for i, ok in enumerate(bounded_ok) if ok]
+    everyone = list(range(len(problems)))
+
+    allocators = {name: make_allocator("taguchi", **options) for name, options in MODES.items()}
+    allocators[FIXED] = make_allocator("wpi")
+    names = [*allocators, LOOP]
+    times: dict[str, list[float]] = {name: [] for name in names}
+    results: dict[str, list] = {name: [] for name in allocators}
+    paper = allocators["taguchi (paper)"]
+    for problem in problems:
+        A, b = np.array(problem.A), np.array(problem.b)
+        experiments = None
+        for repetition in range(args.repeat):
+            for name, allocator in allocators.items():
+                allocation = allocator.allocate(problem)
+                times[name].append(allocation.solve_time)
+                if repetition == 0:
+                    results[name].append(allocation)
+            if experiments is None:
+                experiments = _experiment_weights(paper, results["taguchi (paper)"][-1].info)
+            start = perf_counter()
+            _loop(A, b, experiments)
+            times[LOOP].append(perf_counter() - start)
+
+    rows, report = [], {"count": args.count, "seed": args.seed, "repeat": args.repeat,
+                        "reachable": len(reachable), "modes": {}}
+    for name in names:
+        entry = {"time_median_us": float(np.median(times[name])) * 1e6,
+                 "time_p99_us": percentile(times[name], 99) * 1e6}
+        if name in results:
+            y = [result.objective for result in results[name]]
+            free = _gaps(y, free_optimum, everyone)
+            bounded = _gaps(y, bounded_optimum, reachable)
+            broken = [not within_bounds(problem, result.bound_violation)
+                      for problem, result in zip(problems, results[name], strict=True)]
+            entry.update(
+                gap_free_median=percentile(free, 50), gap_free_p95=percentile(free, 95),
+                gap_free_max=float(np.max(free)),
+                gap_bounded_median=percentile(bounded, 50),
+                gap_bounded_p95=percentile(bounded, 95),
+                gap_bounded_max=float(np.max(bounded)) if bounded else float("nan"),
+                bounds_broken_share=float(np.mean(broken)),
+                failures=sum(result.status.value == "failed" for result in results[name]))
+        report["modes"][name] = entry
+        rows.append([name, entry["time_median_us"], entry["time_p99_us"],
+                     *(entry.get(key, float("nan")) for key in (
+                         "gap_free_median", "gap_free_p95", "gap_free_max",
+                         "gap_bounded_median", "gap_bounded_p95", "gap_bounded_max",
+                         "bounds_broken_share"))])
+    batched = report["modes"]["taguchi (paper)"]["time_median_us"]
+    report["loop_over_batched"] = report["modes"][LOOP]["time_median_us"] / batched
+    report["fixed_us"] = report["modes"][FIXED]["time_median_us"]
+    paper_results = results["taguchi (paper)"]
+    report["extremes"] = _extremes(np.array([r.info["weights"] for r in paper_results]),
+                                   np.array([r.info["types"] for r in paper_results]))
+
+    print(f"{args.count} UVMS-shaped problems (seed {args.seed}), {len(reachable)} reachable "
+          f"within bounds, {args.repeat} timed determinations each; gaps (y - y*)/y* to the "
+          "qp optimum of the same y without bounds ('free') and with them ('bounded')")
+    print(format_table(["mode", "median us", "p99 us", "free med", "free p95", "free max",
+                        "bnd med", "bnd p95", "bnd max", "breaks bounds"], rows))
+    print(f"loop / batched: {report['loop_over_batched']:.2f}x (median time ratio, same run; "
+          f"the loop times only its 216 pseudoinverse calls)")
+    extremes = report["extremes"]
+    print(f"extremes over {args.count} paper-mode determinations ({extremes['rounds']} rounds): "
+          f"joint max final {extremes['final_max']:.1f} (bound {extremes['joint_bound_k']:.1f}), "
+          f"last centre {extremes['last_centre_max']:.1f} "
+          f"(bound {extremes['joint_bound_k_minus_1']:.1f}); w_z min final "
+          f"{extremes['final_w_z_min']:.3f}, last centre {extremes['last_centre_w_z_min']:.3f}; "
+          f"paper: {PAPER_EXTREMES['joint max']} and {PAPER_EXTREMES['w_z min']}")
+    print(f"  share of determinations with some variable moved the same way every round: "
+          f"L {extremes['share_all_L_some_variable']:.3f}, "
+          f"S {extremes['share_all_S_some_variable']:.3f}; "
+          f"same way then M in the last round: L {extremes['share_L_then_M_some_variable']:.3f}, "
+          f"S {extremes['share_S_then_M_some_variable']:.3f}")
+    if args.json_path:
+        write_json(args.json_path, {"benchmark": "taguchi", "w_fixed": w_fixed(), **report})
+    return report
