@@ -254,8 +254,13 @@ class TaguchiAllocator(Allocator):
         """The weights the last determination applied (a copy), None before any."""
         return None if self._last_weights is None else self._last_weights.copy()
 
-    def determine(self, problem: AllocationProblem) -> Trace:
-        """Run one determination on ``problem`` without applying it or keeping state."""
+    def determine(self, problem: AllocationProblem,
+                  counted: np.ndarray | None = None) -> Trace:
+        """Run one determination on ``problem`` without applying it or keeping state.
+
+        ``counted`` (shape (n,)) overrides the objective's actuator weights; by default
+        those of the ``counted`` option.
+        """
         plan = self._plan(problem.n)
         w0, d0 = plan.start_weights, plan.start_d
         if self.reset is not True and self._last_weights is not None \
@@ -265,7 +270,7 @@ class TaguchiAllocator(Allocator):
                 d0 = self._last_d
         limit_aware = self.objective == "limit_aware"
         return plan.search.determine(problem.A, problem.b, w0, d0, self.iterations,
-                              self._counted_vector(problem),
+                              self._counted_vector(problem) if counted is None else counted,
                               lower=problem.lower, upper=problem.upper,
                               penalty=self.penalty if limit_aware else 0.0,
                               deadline=self.deadline)
@@ -278,15 +283,16 @@ class TaguchiAllocator(Allocator):
         return y
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        plan = self._plan(problem.n)  # validates the options against n first
+        counted = self._counted_vector(problem)
         try:
-            trace = self.determine(problem)
+            trace = self.determine(problem, counted)
         except np.linalg.LinAlgError as exc:
             # Rank-deficient A (an arm singularity): no experiment can be evaluated, so
             # apply the last weights by the least-squares rule instead of failing.
             outcome = self._solve_reusing(problem, warm_start)
             outcome.info["error"] = f"search skipped: {type(exc).__name__}: {exc}"
             return outcome
-        counted = self._counted_vector(problem)
         weights = trace.weights[-1]
         tau = weighted_pseudoinverse(problem.A, problem.b, weights)
         y = self._y(problem, counted, tau)
@@ -300,7 +306,7 @@ class TaguchiAllocator(Allocator):
                 "d": trace.d, "best_y": trace.best_y, "types": trace.types, "sn": trace.sn,
                 "applied_weights": weights, "applied": applied, "y": y,
                 "deadline_hit": trace.iterations < self.iterations,
-                "array": self._plan(problem.n).search.array_name, "objective": self.objective}
+                "array": plan.search.array_name, "objective": self.objective}
         return self._finish(problem, tau, weights, info)
 
     def _solve_reusing(self, problem: AllocationProblem,
