@@ -129,7 +129,8 @@ def run(args: argparse.Namespace) -> dict:
                         "reachable": len(reachable), "modes": {}}
     for name in names:
         entry = {"time_median_us": float(np.median(times[name])) * 1e6,
-                 "time_p99_us": percentile(times[name], 99) * 1e6}
+                 "time_p99_us": percentile(times[name], 99) * 1e6,
+                 "time_min_us": float(np.min(times[name])) * 1e6}
         if name in results:
             y = [result.objective for result in results[name]]
             free = _gaps(y, free_optimum, everyone)
@@ -145,13 +146,15 @@ def run(args: argparse.Namespace) -> dict:
                 bounds_broken_share=float(np.mean(broken)),
                 failures=sum(result.status.value == "failed" for result in results[name]))
         report["modes"][name] = entry
-        rows.append([name, entry["time_median_us"], entry["time_p99_us"],
+        rows.append([name, entry["time_median_us"], entry["time_p99_us"], entry["time_min_us"],
                      *(entry.get(key, float("nan")) for key in (
                          "gap_free_median", "gap_free_p95", "gap_free_max",
                          "gap_bounded_median", "gap_bounded_p95", "gap_bounded_max",
                          "bounds_broken_share"))])
     batched = report["modes"]["taguchi (paper)"]["time_median_us"]
     report["loop_over_batched"] = report["modes"][LOOP]["time_median_us"] / batched
+    report["loop_over_batched_min"] = (report["modes"][LOOP]["time_min_us"]
+                                       / report["modes"]["taguchi (paper)"]["time_min_us"])
     report["fixed_us"] = report["modes"][FIXED]["time_median_us"]
     paper_results = results["taguchi (paper)"]
     report["extremes"] = _extremes(np.array([r.info["weights"] for r in paper_results]),
@@ -160,10 +163,11 @@ def run(args: argparse.Namespace) -> dict:
     print(f"{args.count} UVMS-shaped problems (seed {args.seed}), {len(reachable)} reachable "
           f"within bounds, {args.repeat} timed determinations each; gaps (y - y*)/y* to the "
           "qp optimum of the same y without bounds ('free') and with them ('bounded')")
-    print(format_table(["mode", "median us", "p99 us", "free med", "free p95", "free max",
+    print(format_table(["mode", "median us", "p99 us", "min us", "free med", "free p95", "free max",
                         "bnd med", "bnd p95", "bnd max", "breaks bounds"], rows))
-    print(f"loop / batched: {report['loop_over_batched']:.2f}x (median time ratio, same run; "
-          f"the loop times only its 216 pseudoinverse calls)")
+    print(f"loop / batched: {report['loop_over_batched']:.2f}x median, "
+          f"{report['loop_over_batched_min']:.2f}x min (same run; the loop times only its "
+          "216 pseudoinverse calls, the batched side a whole allocate)")
     extremes = report["extremes"]
     print(f"extremes over {args.count} paper-mode determinations ({extremes['rounds']} rounds): "
           f"joint max final {extremes['final_max']:.1f} (bound {extremes['joint_bound_k']:.1f}), "

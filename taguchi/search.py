@@ -27,12 +27,17 @@ Because ``log10`` is monotonic, the choice in step 5 is the level of least mean
 ``k`` rounds the weights have had ``k`` updates and lie in
 ``w0 (1 - d0)^k .. w0 (1 + d0)^k``; the centre weights of round ``k`` have had only
 ``k - 1``. The paper states 8 rounds and reports extremes 0.781 = 100 * 0.5^7 and
-19477 = 1140 * 1.5^7, which are 7-update values: either what it plots is the centre of
-its 8th round (equivalently the result of ``iterations=7`` here: the paper counts the
-round at ``W_fixed`` as an iteration whose outcome is never applied), or the 8th
-update was a type M (``w`` kept after 7 moves in one direction). The benchmark
-(``uvms-bench taguchi``) counts both on seeded problems; see its ``extremes``
-output. The default here stays the paper's stated 8 rounds with all 8 updates applied.
+19477 = 1140 * 1.5^7, which are 7-update values. Two readings fit: (a) what it
+reports is the centre of its 8th round, i.e. the 8th round's update is not applied
+(equivalently ``iterations=7`` here), or (b) all 8 updates are applied and the
+extremes come from 7 moves one way followed by a type M. The traces support (a):
+on the benchmark's 200 seeded problems (``uvms-bench taguchi``, seed 0) the paper mode
+moves some joint weight up in all 8 rounds in 25 % of the determinations, reaching
+1140 * 1.5^8 = 29217 (which the paper, over 1200 determinations, never reports),
+while "7 moves up, then M" happens in 3 %; the largest 7-update joint weight there
+is 19478, the paper's figure. The default here stays
+the paper's stated 8 rounds with all 8 updates applied (``iterations=7`` gives
+reading (a)'s weights).
 """
 
 from __future__ import annotations
