@@ -73,4 +73,5 @@ __all__ = [
     "summarize",
     "tool_pose",
     "valve_friction",
+    "valve_profile",
 ]

@@ -109,8 +109,8 @@ class UvmsModel:
             Centres of mass keep their fraction of the length.
         """
         p = load_params(params)
-        lengths = np.array([p["geometry.working_link_lengths"], p["geometry.clamping_link_lengths"]],
-                           dtype=float)
+        lengths = np.array([p["geometry.working_link_lengths"],
+                            p["geometry.clamping_link_lengths"]], dtype=float)
         if link_lengths is not None:
             lengths = np.array(link_lengths, dtype=float).reshape(2, 3)
             if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
@@ -155,6 +155,14 @@ class UvmsModel:
             valve_viscous=float(p["valve.viscous"]),
             valve_stribeck=float(p["valve.stribeck_velocity"]),
         )
+
+    @property
+    def _body_sqrt(self) -> np.ndarray:
+        cached = self.__dict__.get("_body_sqrt_cache")
+        if cached is None:
+            cached = np.stack([self.body_mass_sqrt, self.body_drag_sqrt])[:, :, None]
+            object.__setattr__(self, "_body_sqrt_cache", cached)
+        return cached
 
     def create_data(self) -> UvmsData:
         """Fresh per-step buffers for this model."""
@@ -202,7 +210,10 @@ class UvmsData:
             offsets[name] = total
             total += size
         self._scratch = np.zeros(total)
-        view = lambda name, shape: self._scratch[offsets[name]:offsets[name] + sizes[name]].reshape(shape)  # noqa: E731
+        def view(name: str, shape: tuple[int, ...]) -> np.ndarray:
+            start = offsets[name]
+            return self._scratch[start:start + sizes[name]].reshape(shape)
+
         self.q_all = view("q_all", (10,))
         self.Gamma = view("Gamma", (12, 4))
         self.Lambda = view("Lambda", (10, 4))
@@ -254,17 +265,19 @@ class UvmsData:
 
 
 def _arm_solution(model: UvmsModel, arm: int, x: float, y: float, c: float, s: float,
-                  psi: float, target: tuple[float, ...], time: float | None,
-                  out: list[float], g_rows: list[float], link_vals: list[float],
-                  p_vals: list[float]) -> None:
-    """IK, constraint-Jacobian rows and link geometry of one arm (scalar, for speed)."""
+                  psi: float, target: tuple[float, ...], time: float | None) -> tuple:
+    """IK, constraint-Jacobian rows and link geometry of one arm (scalar, for speed).
+
+    Returns ``(q (3), G rows (12, row-major), link QT values (18), P values (12))``.
+    """
+    cos, sin, atan2 = math.cos, math.sin, math.atan2
     px, py, phi, dpx, dpy, dphi = target
     l1, l2, l3 = model.link_lengths[arm]
     bx, by = model.base[arm]
     dx, dy = px - x, py - y
     pbx, pby = c * dx + s * dy, -s * dx + c * dy  # tool target, body frame
     phr = phi - psi
-    c123, s123 = math.cos(phr), math.sin(phr)
+    c123, s123 = cos(phr), sin(phr)
     wx, wy = pbx - bx - l3 * c123, pby - by - l3 * s123  # wrist (joint 3) from the base
     c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
     if not -1.0 <= c2 <= 1.0:  # also catches NaN
@@ -280,43 +293,39 @@ def _arm_solution(model: UvmsModel, arm: int, x: float, y: float, c: float, s: f
             f"{ARM_NAMES[arm]} arm is singular{when}: |sin q2| = {abs(s2):.4g} < "
             f"{model.singular_sin_min} (vehicle x={x:.4f}, y={y:.4f}, psi={psi:.4f}, "
             f"tool target x={px:.4f}, y={py:.4f})")
-    q2 = math.atan2(s2, c2)
-    q1 = math.atan2(wy, wx) - math.atan2(l2 * s2, l1 + l2 * c2)
-    q3 = phr - q1 - q2
-    out += (q1, q2, q3)
-    c1, s1 = math.cos(q1), math.sin(q1)
-    c12, s12 = math.cos(q1 + q2), math.sin(q1 + q2)
+    q2 = atan2(s2, c2)
+    q1 = atan2(wy, wx) - atan2(l2 * s2, l1 + l2 * c2)
+    c1, s1 = cos(q1), sin(q1)
+    c12, s12 = cos(q1 + q2), sin(q1 + q2)
     inv_det = 1.0 / (l1 * l2 * s2)
     a11, a12 = l2 * c12 * inv_det, l2 * s12 * inv_det
     a21, a22 = -(l1 * c1 + l2 * c12) * inv_det, -(l1 * s1 + l2 * s12) * inv_det
     e3x, e3y = l3 * s123, -l3 * c123
-    # Right-hand sides (tool twist, body frame) for unit x', y', psi', qV' (columns of
-    # t e4^T - A_tip T), then J^-1 by the wrist decomposition.
+    # J^-1 by the wrist decomposition applied to the tool twists (body frame) of unit
+    # x', y', psi', qV' (the columns of t e4^T - A_tip T): wrist velocity, then 2R.
     tvx, tvy = c * dpx + s * dpy, -s * dpx + c * dpy
-    rhs = ((-c, s, 0.0), (-s, -c, 0.0), (pby, -pbx, -1.0), (tvx, tvy, dphi))
-    row1, row2, row3 = [], [], []
-    for vx, vy, w in rhs:
-        wvx, wvy = vx + e3x * w, vy + e3y * w
-        d1 = a11 * wvx + a12 * wvy
-        d2 = a21 * wvx + a22 * wvy
-        row1.append(d1)
-        row2.append(d2)
-        row3.append(w - d1 - d2)
-    g_rows += row1
-    g_rows += row2
-    g_rows += row3
+    wx0, wy0 = -c, s
+    wx1, wy1 = -s, -c
+    wx2, wy2 = pby - e3x, -pbx - e3y
+    wx3, wy3 = tvx + e3x * dphi, tvy + e3y * dphi
+    r10, r11 = a11 * wx0 + a12 * wy0, a11 * wx1 + a12 * wy1
+    r12, r13 = a11 * wx2 + a12 * wy2, a11 * wx3 + a12 * wy3
+    r20, r21 = a21 * wx0 + a22 * wy0, a21 * wx1 + a22 * wy1
+    r22, r23 = a21 * wx2 + a22 * wy2, a21 * wx3 + a22 * wy3
+    g = (r10, r11, r12, r13, r20, r21, r22, r23,
+         -r10 - r20, -r11 - r21, -1.0 - r12 - r22, dphi - r13 - r23)
     # Link centres of mass and joint origins (body frame, from the vehicle origin).
     a1, a2, a3 = model.com_distance[arm]
     o1x, o1y = bx + l1 * c1, by + l1 * s1
     o2x, o2y = o1x + l2 * c12, o1y + l2 * s12
-    coms = ((bx + a1 * c1, by + a1 * s1), (o1x + a2 * c12, o1y + a2 * s12),
-            (o2x + a3 * c123, o2y + a3 * s123))
-    origins = ((bx, by), (o1x, o1y), (o2x, o2y))
-    for k, (cx, cy) in enumerate(coms):
-        link_vals += (c, s, -cy, -s, c, cx)
-        for j in range(k + 1):
-            ox, oy = origins[j]
-            p_vals += (oy - cy, cx - ox)
+    k1x, k1y = bx + a1 * c1, by + a1 * s1
+    k2x, k2y = o1x + a2 * c12, o1y + a2 * s12
+    k3x, k3y = o2x + a3 * c123, o2y + a3 * s123
+    links = (c, s, -k1y, -s, c, k1x, c, s, -k2y, -s, c, k2x, c, s, -k3y, -s, c, k3x)
+    lever = (by - k1y, k1x - bx,
+             by - k2y, k2x - bx, o1y - k2y, k2x - o1x,
+             by - k3y, k3x - bx, o1y - k3y, k3x - o1x, o2y - k3y, k3x - o2x)
+    return (q1, q2, phr - q1 - q2), g, links, lever
 
 
 def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None = None) -> None:
@@ -338,21 +347,16 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
     WorkspaceError, SingularityError
         (``ValueError`` subclasses) naming the arm, the configuration and the time.
     """
-    x, y, psi, qV = (float(v) for v in q_u)
-    if not all(map(math.isfinite, (x, y, psi, qV))):
+    x, y, psi, qV = q_u.tolist() if isinstance(q_u, np.ndarray) else (float(v) for v in q_u)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi) and math.isfinite(qV)):
         when = "" if time is None else f" at t = {time:.4f} s"
         raise WorkspaceError(f"non-finite configuration q_u = {[x, y, psi, qV]}{when}")
     c, s = math.cos(psi), math.sin(psi)
     working, clamping = model.tool_targets(qV)
-    q: list[float] = [x, y, psi]
-    g_rows: list[float] = []
-    link_vals: list[float] = []
-    p_vals: list[float] = []
-    _arm_solution(model, 0, x, y, c, s, psi, working, time, q, g_rows, link_vals, p_vals)
-    _arm_solution(model, 1, x, y, c, s, psi, clamping, time, q, g_rows, link_vals, p_vals)
-    q.append(qV)
-    data._scratch[data._index] = (q + g_rows + g_rows + [c, s, -s, c, c, s, -s, c]
-                                  + link_vals + p_vals)
+    qw, gw, lw, pw = _arm_solution(model, 0, x, y, c, s, psi, working, time)
+    qc, gc, lc, pc = _arm_solution(model, 1, x, y, c, s, psi, clamping, time)
+    data._scratch[data._index] = ((x, y, psi) + qw + qc + (qV,) + gw + gc + gw + gc
+                                  + (c, s, -s, c, c, s, -s, c) + lw + lc + pw + pc)
 
 
 def compute_dynamics(model: UvmsModel, data: UvmsData) -> None:
@@ -365,10 +369,11 @@ def compute_dynamics(model: UvmsModel, data: UvmsData) -> None:
     links = K[:18].reshape(2, 9, 4)
     links += np.matmul(data._P, G)
     K[18:22] = data._Kv
-    weighted = K * model.body_mass_sqrt[:, None]
-    np.matmul(weighted.T, weighted, out=data.M_u)
-    weighted = K * model.body_drag_sqrt[:, None]
-    np.matmul(weighted.T, weighted, out=data.D_u)
+    # M_u and D_u in one batched product: rows scaled by sqrt(mass) and sqrt(drag).
+    weighted = K * model._body_sqrt
+    both = np.matmul(weighted.transpose(0, 2, 1), weighted)
+    data.M_u[:] = both[0]
+    data.D_u[:] = both[1]
 
 
 def tool_pose(model: UvmsModel, arm: int, x: float, y: float, psi: float,
@@ -393,11 +398,12 @@ def closure_residual(model: UvmsModel, q_all) -> float:
     Forward kinematics of both tools against their targets: position error (m) and
     wrapped angle error (rad), maximum over both arms.
     """
-    x, y, psi = float(q_all[0]), float(q_all[1]), float(q_all[2])
-    targets = model.tool_targets(float(q_all[9]))
+    q = q_all.tolist() if isinstance(q_all, np.ndarray) else [float(v) for v in q_all]
+    x, y, psi = q[0], q[1], q[2]
+    targets = model.tool_targets(q[9])
     worst = 0.0
     for arm in range(2):
-        px, py, phi = tool_pose(model, arm, x, y, psi, *(float(v) for v in q_all[3 + 3 * arm:6 + 3 * arm]))
+        px, py, phi = tool_pose(model, arm, x, y, psi, *q[3 + 3 * arm:6 + 3 * arm])
         tx, ty, tphi = targets[arm][:3]
         worst = max(worst, abs(px - tx), abs(py - ty), abs(_wrap(phi - tphi)))
     return worst

@@ -71,7 +71,8 @@ def _validate(tree: Mapping[str, Any], source: str) -> dict[str, Any]:
     for name, value in flat.items():
         expected, got = _kind(reference[name]), _kind(value)
         if expected != got:
-            what = f"a list of {expected[1]} numbers" if expected[0] == "list" else f"a {expected[0]}"
+            what = (f"a list of {expected[1]} numbers" if expected[0] == "list"
+                    else f"a {expected[0]}")
             raise ParameterError(f"{source}: key {name!r} must be {what}, got {value!r}")
         items = value if isinstance(value, list) else [value]
         if expected[0] != "bool":
@@ -116,7 +117,8 @@ def _check_ranges(flat: Mapping[str, Any], source: str) -> None:
     for name in ("geometry.working_elbow", "geometry.clamping_elbow"):
         if flat[name] not in (1, -1):
             raise ParameterError(f"{source}: key {name!r} must be +1 or -1, got {flat[name]!r}")
-    if flat["trajectory.ramp_time"] * flat["trajectory.speed_deg_per_s"] > flat["trajectory.turn_deg"]:
+    ramp_angle = flat["trajectory.ramp_time"] * flat["trajectory.speed_deg_per_s"]
+    if ramp_angle > flat["trajectory.turn_deg"]:
         raise ParameterError(f"{source}: key 'trajectory.ramp_time' is too long for the turn")
 
 

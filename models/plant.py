@@ -71,12 +71,15 @@ class Plant:
         self.current = (np.array(p["plant.current.velocity"], dtype=float)
                         if p["plant.current.enabled"] else np.zeros(2))
         self.vehicle_drag = np.array(p["vehicle.linear_drag"], dtype=float)
+        self._current = tuple(self.current.tolist())
+        self._drag = tuple(self.vehicle_drag[:2].tolist())
         scale = p["plant.valve_rust.coulomb_scale"] if p["plant.valve_rust.enabled"] else 1.0
         self.valve_coulomb = self.model.valve_coulomb * scale
         self.step_size = float(p["simulation.plant_step"])
         self.q = np.zeros(4)
         self.qd = np.zeros(4)
-        self.thruster_state = self.thrusters.commands(np.zeros(6))
+        self.thruster_state = self.thrusters.commands(np.zeros(6)).tolist()
+        self.thruster_gain = tuple(float(g) for g in self.thruster_gain)
         self.joint_torque = np.zeros(6)
         self.applied = np.zeros(12)
 
@@ -84,7 +87,7 @@ class Plant:
         """Start from ``q_u`` (4,) at rest (or at ``qd_u``); thrusters at their hover commands."""
         self.q = np.array(q_u, dtype=float)
         self.qd = np.zeros(4) if qd_u is None else np.array(qd_u, dtype=float)
-        self.thruster_state = self.thrusters.commands(np.zeros(6))
+        self.thruster_state = self.thrusters.commands(np.zeros(6)).tolist()
         self.joint_torque = np.zeros(6)
 
     def update(self, time: float) -> None:
@@ -108,66 +111,64 @@ class Plant:
         arm's encoders (link angle plus backlash) through the nominal forward kinematics,
         projected on the valve.
         """
-        q_all = self.data.q_all
-        x, y, psi = self.q[0], self.q[1], self.q[2]
+        q_all = self.data.q_all.tolist()
+        x, y, psi, qV = q_all[0], q_all[1], q_all[2], q_all[9]
+        encoders = q_all[3:6]
         lead = self.backlash_half_gap
         if lead:
             scale = self.backlash_scale
-            encoders = [q_all[3 + j] + lead * math.tanh(self.joint_torque[j] / scale)
-                        for j in range(3)]
-        else:
-            encoders = [q_all[3], q_all[4], q_all[5]]
+            load = self.joint_torque.tolist()
+            encoders = [encoders[j] + lead * math.tanh(load[j] / scale) for j in range(3)]
         px, py, _ = tool_pose(self.nominal, 0, x, y, psi, *encoders)
         cx, cy = self.nominal.valve_centre
         seen = math.atan2(py - cy, px - cx)
-        qV = self.q[3]
         measured = self.q.copy()
         measured[3] = qV + (seen - qV + math.pi) % (2.0 * math.pi) - math.pi
         return measured, self.qd.copy()
-
-    def thrust(self, tau_vehicle: np.ndarray, commands: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Thruster commands and the body wrench (6,) they really produce.
-
-        ``commands`` (8,) as the allocator gave them, or None for the least-norm
-        commands of ``tau_vehicle``; limits and tilt rate applied, then the gain error.
-        """
-        if commands is None:
-            commands = self.thrusters.commands(tau_vehicle)
-        held = self.thrusters.saturate(commands, self.thruster_state, self.step_size)
-        self.thruster_state = held
-        real = held.copy()
-        real[:4] *= self.thruster_gain
-        return commands, self.thrusters.wrench(real)
 
     def step(self, tau: np.ndarray, commands: np.ndarray | None = None) -> np.ndarray:
         """Advance one plant step under commanded ``tau`` (12,). Returns the thruster commands.
 
         Call :meth:`update` first (the step uses the current ``Gamma``, ``M_u``, ``D_u``).
+        ``commands`` (8,) are the allocator's thruster commands if it has them; otherwise
+        the least-norm commands of ``tau[:6]``. Limits, tilt rate and gain error follow.
         """
         data, h = self.data, self.step_size
         G = data.Lambda[3:9]
-        joint_speed = G @ self.qd
-        load = self.friction_coulomb + self.friction_load * np.abs(tau[6:12])
-        slip = np.tanh(joint_speed / self.friction_stribeck)
-        commands, wrench = self.thrust(tau[:6], commands)
+        speeds = (G @ self.qd).tolist()
+        torques = tau[6:12].tolist()
+        coulomb, per_load = self.friction_coulomb, self.friction_load
+        inv_stribeck = 1.0 / self.friction_stribeck
+        tanh = math.tanh
+        delivered, slope = [0.0] * 6, [0.0] * 6
+        for j in range(6):  # six scalars: plain floats beat numpy's per-call overhead
+            load = coulomb + per_load * abs(torques[j])
+            slip = tanh(speeds[j] * inv_stribeck)
+            delivered[j] = torques[j] - load * slip
+            slope[j] = load * (1.0 - slip * slip) * inv_stribeck
+        commands, self.thruster_state, wrench = self.thrusters.realize(
+            tau[:6].tolist(), None if commands is None else list(commands),
+            self.thruster_state, h, self.thruster_gain)
         applied = self.applied
-        applied[:6] = wrench
-        applied[6:] = tau[6:12] - load * slip
+        applied[:] = wrench + delivered
         self.joint_torque = tau[6:12].copy()
-        force = data.Gamma.T @ applied - data.D_u @ self.qd
         # Current: the vehicle's drag acts on its velocity relative to the water.
-        c, s = math.cos(self.q[2]), math.sin(self.q[2])
-        ux, uy = c * self.current[0] + s * self.current[1], -s * self.current[0] + c * self.current[1]
-        fx, fy = self.vehicle_drag[0] * ux, self.vehicle_drag[1] * uy
-        force[0] += c * fx - s * fy
-        force[1] += s * fx + c * fy
+        psi, qdV = float(self.q[2]), float(self.qd[3])
+        c, s = math.cos(psi), math.sin(psi)
+        vx, vy = self._current
+        du, dv = self._drag
+        fx, fy = du * (c * vx + s * vy), dv * (-s * vx + c * vy)
         model = self.model
-        qdV = self.qd[3]
-        force[3] -= valve_friction(qdV, self.valve_coulomb, model.valve_viscous, model.valve_stribeck)
+        valve = valve_friction(qdV, self.valve_coulomb, model.valve_viscous,
+                               model.valve_stribeck)
+        force = data.Gamma.T @ applied - data.D_u @ self.qd
+        force += (c * fx - s * fy, s * fx + c * fy, 0.0, -valve)
         # Slopes of the friction laws for the semi-implicit step.
-        stiff = data.D_u + (G.T * (load * (1.0 - slip * slip) / self.friction_stribeck)) @ G
-        sech2 = 1.0 - math.tanh(qdV / model.valve_stribeck) ** 2
+        stiff = data.D_u + (G.T * slope) @ G
+        sech2 = 1.0 - tanh(qdV / model.valve_stribeck) ** 2
         stiff[3, 3] += self.valve_coulomb * sech2 / model.valve_stribeck + model.valve_viscous
-        self.qd = self.qd + np.linalg.solve(data.M_u + h * stiff, h * force)
-        self.q = self.q + h * self.qd
+        stiff *= h
+        stiff += data.M_u
+        self.qd += np.linalg.solve(stiff, h * force)
+        self.q += h * self.qd
         return commands

@@ -57,7 +57,8 @@ class SimulationResult:
         ``[f1..f4 (N), alpha1..alpha4 (rad)]``: the NLP's own commands, or the least-norm
         commands of the allocated vehicle wrench.
     weights : ndarray, shape (T, 12) or None
-        The allocator's ``info["weights"]`` when it reports them.
+        The weights each allocation applied, when the allocator reports them
+        (``info["applied_weights"]``, else ``info["weights"]``, its last row if 2-D).
     alloc_time : ndarray, shape (T,)
         Wall-clock seconds of each allocator call.
     searched : ndarray of bool, shape (T,)
@@ -202,8 +203,13 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         searched_rec[k] = searched
         residual_rec[k] = allocation.residual
         statuses[allocation.status.value] += 1
-        weights = info.get("weights")
+        # The weights applied at this step: searching allocators report their trace in
+        # "weights" and the applied row in "applied_weights".
+        weights = info.get("applied_weights", info.get("weights"))
         if weights is not None:
+            weights = np.asarray(weights)
+            if weights.ndim == 2:
+                weights = weights[-1]
             if weights_rec is None:
                 weights_rec = np.full((T, 12), np.nan)
             weights_rec[k] = weights
@@ -235,19 +241,20 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
 
 def _check(plant: Plant, desired: np.ndarray, time: float, limit_position: float,
            limit_angle: float) -> None:
-    q, qd = plant.q, plant.qd
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+    q, qd = plant.q.tolist(), plant.qd.tolist()
+    if not all(map(math.isfinite, q + qd)):
         raise DivergenceError(f"run diverged at t = {time:.4f} s: non-finite state "
-                              f"q_u = {q.tolist()}, q_u' = {qd.tolist()}")
-    error = np.abs(q - desired)
-    if error[0] > limit_position or error[1] > limit_position:
+                              f"q_u = {q}, q_u' = {qd}")
+    error = [abs(a - b) for a, b in zip(q, desired.tolist(), strict=True)]
+    if max(error[0], error[1]) > limit_position:
+        where = f"(q_u = {[round(v, 5) for v in q]})"
         raise DivergenceError(f"run diverged at t = {time:.4f} s: position error "
-                              f"{max(error[0], error[1]):.4f} m > {limit_position} m "
-                              f"(q_u = {np.round(q, 5).tolist()})")
-    if error[2] > limit_angle or error[3] > limit_angle:
-        raise DivergenceError(f"run diverged at t = {time:.4f} s: angle error "
-                              f"{math.degrees(max(error[2], error[3])):.3f} deg > "
-                              f"{math.degrees(limit_angle):.3f} deg (q_u = {np.round(q, 5).tolist()})")
+                              f"{max(error[0], error[1]):.4f} m > {limit_position} m {where}")
+    if max(error[2], error[3]) > limit_angle:
+        where = f"(q_u = {[round(v, 5) for v in q]})"
+        worst = math.degrees(max(error[2], error[3]))
+        raise DivergenceError(f"run diverged at t = {time:.4f} s: angle error {worst:.3f} deg "
+                              f"> {math.degrees(limit_angle):.3f} deg {where}")
 
 
 def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:

@@ -63,6 +63,11 @@ class ThrusterModel:
         self._vertical_pinv = np.linalg.pinv(self.vertical)
         for matrix in (self.horizontal, self.vertical, self._horizontal_pinv, self._vertical_pinv):
             matrix.setflags(write=False)
+        # Plain-float copies for the per-step scalar path (numpy's call overhead dominates
+        # at this size).
+        self._hp = tuple(map(tuple, self._horizontal_pinv.tolist()))
+        self._vp = tuple(map(tuple, self._vertical_pinv.tolist()))
+        self._sb, self._cb = tuple(sb.tolist()), tuple(cb.tolist())
 
     def wrench_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Outer box of the body wrench over ``|f_i| <= max_thrust``: ``(lower, upper)``, each (6,).
@@ -108,9 +113,68 @@ class ThrusterModel:
         sign = np.where(h < 0.0, -1.0, 1.0)
         return np.concatenate([sign * np.hypot(h, v), np.arctan2(sign * v, sign * h)], axis=-1)
 
+    def realize(self, wrench: list[float] | None, commands: list[float] | None,
+                previous: list[float], dt: float, gain: tuple[float, ...]
+                ) -> tuple[list[float], list[float], list[float]]:
+        """One plant step of the thrusters, in plain floats (the hot path).
+
+        Parameters
+        ----------
+        wrench : list of 6 floats or None
+            Allocated body wrench; its least-norm commands are used when ``commands`` is None.
+        commands : list of 8 floats or None
+            Commands as an allocator gave them.
+        previous : list of 8 floats
+            The commands held at the last step (tilt-rate limit).
+        dt : float
+            Step (s).
+        gain : tuple of 4 floats
+            Thrust multiplier per thruster (gain error).
+
+        Returns
+        -------
+        commanded, held, produced : lists
+            The commands (8), after limits and tilt rate (8), and the body wrench they
+            produce with the gain error (6).
+        """
+        if commands is None:
+            fx, fy, fz, mx, my, mz = wrench
+            fz += self.buoyancy_offset
+            commands = [0.0] * 8
+            for i in range(4):
+                hp, vp = self._hp[i], self._vp[i]
+                h = hp[0] * fx + hp[1] * fy + hp[2] * mz
+                v = vp[0] * fz + vp[1] * mx + vp[2] * my
+                if h < 0.0:
+                    h, v, sign = -h, -v, -1.0
+                else:
+                    sign = 1.0
+                commands[i] = sign * math.hypot(h, v)
+                commands[4 + i] = math.atan2(v, h)
+        fmax, amax, step = self.max_thrust, self.max_tilt, self.max_tilt_rate * dt
+        held = [0.0] * 8
+        out = [0.0] * 6
+        radius = self.radius
+        for i in range(4):
+            f = min(max(commands[i], -fmax), fmax)
+            a = min(max(commands[4 + i], -amax), amax)
+            a = min(max(a, previous[4 + i] - step), previous[4 + i] + step)
+            held[i], held[4 + i] = f, a
+            f *= gain[i]
+            h, v = f * math.cos(a), f * math.sin(a)
+            sb, cb = self._sb[i], self._cb[i]
+            out[0] -= h * sb
+            out[1] += h * cb
+            out[5] += radius * h
+            out[2] += v
+            out[3] += radius * v * sb
+            out[4] -= radius * v * cb
+        out[2] -= self.buoyancy_offset
+        return list(commands), held, out
+
     def saturate(self, commands: np.ndarray, previous: np.ndarray | None = None,
                  dt: float | None = None) -> np.ndarray:
-        """Commands clipped to the thrust and tilt limits, and to the tilt rate from ``previous``."""
+        """Commands clipped to the thrust and tilt limits, and the tilt rate from ``previous``."""
         commands = np.array(commands, dtype=float)
         commands[..., :4] = np.clip(commands[..., :4], -self.max_thrust, self.max_thrust)
         alpha = np.clip(commands[..., 4:], -self.max_tilt, self.max_tilt)

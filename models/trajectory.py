@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .errors import ModelError
+from .errors import ConfigurationError, ModelError
 from .model import UvmsData, UvmsModel, compute_kinematics
 
 
@@ -53,10 +53,13 @@ def minimum_norm_path(model: UvmsModel, q_start: np.ndarray, turn: float,
     q = np.array(q_start, dtype=float)
     points = [q.copy()]
     for _ in range(steps):
-        k1 = path_direction(model, data, q)
-        k2 = path_direction(model, data, q + 0.5 * h * k1)
-        k3 = path_direction(model, data, q + 0.5 * h * k2)
-        k4 = path_direction(model, data, q + h * k3)
+        try:
+            k1 = path_direction(model, data, q)
+            k2 = path_direction(model, data, q + 0.5 * h * k1)
+            k3 = path_direction(model, data, q + 0.5 * h * k2)
+            k4 = path_direction(model, data, q + h * k3)
+        except ConfigurationError as exc:
+            raise type(exc)(f"desired path at qV = {math.degrees(q[3]):.3f} deg: {exc}") from exc
         q = q + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         points.append(q.copy())
     path = np.array(points)
@@ -110,8 +113,9 @@ def valve_profile(time: np.ndarray, start: float, turn: float, speed: float, ram
     angle = np.where(tau < ramp, start + speed * ramp * area(s_up), angle)
     angle = np.where(tau > duration - ramp, start + turn - speed * ramp * area(s_down), angle)
     velocity = speed * (3 * s_up**2 - 2 * s_up**3) * (3 * s_down**2 - 2 * s_down**3)
-    acceleration = speed / ramp * (np.where(tau < ramp, 6 * s_up * (1 - s_up), 0.0)
-                                   - np.where(tau > duration - ramp, 6 * s_down * (1 - s_down), 0.0))
+    rising = np.where(tau < ramp, 6 * s_up * (1 - s_up), 0.0)
+    falling = np.where(tau > duration - ramp, 6 * s_down * (1 - s_down), 0.0)
+    acceleration = speed / ramp * (rising - falling)
     return angle, velocity, acceleration
 
 
@@ -141,7 +145,7 @@ def desired_trajectory(model: UvmsModel, duration: float, dt: float) -> DesiredT
     motion = turn / speed + ramp
     if not (duration >= motion and math.isfinite(duration)):
         raise ModelError(f"duration {duration!r} s is shorter than the valve turn ({motion:.3f} s)")
-    steps = int(round(duration / dt))
+    steps = round(duration / dt)
     time = np.arange(steps + 1) * dt
     t0 = 0.5 * (duration - motion)
     valve, path = minimum_norm_path(model, np.array([0.0, 0.0, 0.0, start]), turn,
