@@ -355,8 +355,8 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
     working, clamping = model.tool_targets(qV)
     qw, gw, lw, pw = _arm_solution(model, 0, x, y, c, s, psi, working, time)
     qc, gc, lc, pc = _arm_solution(model, 1, x, y, c, s, psi, clamping, time)
-    data._scratch[data._index] = ((x, y, psi) + qw + qc + (qV,) + gw + gc + gw + gc
-                                  + (c, s, -s, c, c, s, -s, c) + lw + lc + pw + pc)
+    data._scratch[data._index] = (x, y, psi, *qw, *qc, qV, *gw, *gc, *gw, *gc,
+                                  c, s, -s, c, c, s, -s, c, *lw, *lc, *pw, *pc)
 
 
 def compute_dynamics(model: UvmsModel, data: UvmsData) -> None:
