@@ -70,7 +70,8 @@ def test_jacobians_match_finite_differences(q_u):
     for j in range(4):
         step = np.zeros(4)
         step[j] = h
-        numeric[:, j] = (configuration(MODEL, q_u + step) - configuration(MODEL, q_u - step)) / (2 * h)
+        ahead, behind = configuration(MODEL, q_u + step), configuration(MODEL, q_u - step)
+        numeric[:, j] = (ahead - behind) / (2 * h)
     np.testing.assert_allclose(Lambda, numeric, atol=1e-7)
     # The joint rows of Gamma are the joint rows of Lambda: dq_joint / dq_u.
     np.testing.assert_allclose(Gamma[6:12], numeric[3:9], atol=1e-7)
@@ -182,7 +183,8 @@ def test_reduced_mass_symmetric_positive_definite_along_the_trajectory():
 
 def test_target_outside_workspace_names_arm_configuration_and_time():
     far = np.array([-1.0, 0.0, 0.0, math.radians(45)])
-    with pytest.raises(WorkspaceError, match=r"working arm.*outside the workspace at t = 1\.2500 s"):
+    message = r"working arm.*outside the workspace at t = 1\.2500 s"
+    with pytest.raises(WorkspaceError, match=message):
         compute_kinematics(MODEL, MODEL.create_data(), far, time=1.25)
     assert issubclass(WorkspaceError, ValueError)
 

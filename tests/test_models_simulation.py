@@ -160,5 +160,6 @@ def test_diverging_run_raises_naming_the_time():
 
 def test_path_outside_the_workspace_is_refused():
     params = load_params(overrides={"geometry.valve_centre": [1.55, 0.0]})
-    with pytest.raises(ValueError, match=r"desired path at qV = 45\.000 deg.*outside the workspace"):
+    message = r"desired path at qV = 45\.000 deg.*outside the workspace"
+    with pytest.raises(ValueError, match=message):
         simulate("fixed", duration=DURATION, params=params)
