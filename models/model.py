@@ -199,12 +199,15 @@ class UvmsData:
         Reduced mass (kg, kg m, kg m^2) and linear drag matrices.
     K : ndarray, shape (22, 4)
         Twist of every body component per unit ``q_u'`` (see :class:`UvmsModel`).
+    closure : float
+        Position residual (m) of both tools' forward kinematics against their targets at
+        the solved configuration (the tool angles close exactly by construction).
     """
 
     def __init__(self) -> None:
         # One flat scratch array holds every buffer that the kinematics fills, so one
         # fancy-indexed assignment per step writes them all.
-        sizes = {"q_all": 10, "Gamma": 48, "Lambda": 40, "QT": 72, "P": 54, "Kv": 16}
+        sizes = {"q_all": 10, "Gamma": 48, "Lambda": 40, "QT": 72, "P": 54, "K": 88}
         offsets, total = {}, 0
         for name, size in sizes.items():
             offsets[name] = total
@@ -219,10 +222,19 @@ class UvmsData:
         self.Lambda = view("Lambda", (10, 4))
         self._QT = view("QT", (6, 3, 4))
         self._P = view("P", (2, 9, 3))
-        self._Kv = view("Kv", (4, 4))
-        self.K = np.zeros((22, 4))
-        self.M_u = np.zeros((4, 4))
-        self.D_u = np.zeros((4, 4))
+        self.K = view("K", (22, 4))
+        self._Kv = self.K[18:22]
+        self._K_links = self.K[:18].reshape(2, 9, 4)
+        self._QT_arms = self._QT.reshape(2, 9, 4)
+        self._G = self.Gamma[6:12].reshape(2, 3, 4)
+        self._PG = np.zeros((2, 9, 4))
+        self._weighted = np.zeros((2, 22, 4))
+        self._weighted_T = self._weighted.transpose(0, 2, 1)
+        self.closure = 0.0
+        # M_u and D_u are the two halves of one array so that one batched product fills both.
+        self._MD = np.zeros((2, 4, 4))
+        self.M_u = self._MD[0]
+        self.D_u = self._MD[1]
         self.Lambda[0:3, 0:3] = np.eye(3)
         self.Lambda[9, 3] = 1.0
         self.Gamma[5, 2] = 1.0
@@ -249,7 +261,7 @@ class UvmsData:
                 for col in range(4):
                     index.append(lam + (3 + 3 * arm + row) * 4 + col)
         # Vehicle rows: Gamma rows 0, 1 and the vehicle block of K: (c, s, -s, c).
-        for base, stride in ((g, 4), (offsets["Kv"], 4)):
+        for base, stride in ((g, 4), (offsets["K"] + 18 * 4, 4)):
             index += [base + 0, base + 1, base + stride + 0, base + stride + 1]
         qt = offsets["QT"]
         for link in range(6):
@@ -268,7 +280,9 @@ def _arm_solution(model: UvmsModel, arm: int, x: float, y: float, c: float, s: f
                   psi: float, target: tuple[float, ...], time: float | None) -> tuple:
     """IK, constraint-Jacobian rows and link geometry of one arm (scalar, for speed).
 
-    Returns ``(q (3), G rows (12, row-major), link QT values (18), P values (12))``.
+    Returns ``(q (3), G rows (12, row-major), link QT values (18), P values (12),
+    closure residual (m))``; the residual is the forward kinematics of the solution
+    against the target, nearly free here since the joint origins are needed anyway.
     """
     cos, sin, atan2 = math.cos, math.sin, math.atan2
     px, py, phi, dpx, dpy, dphi = target
@@ -325,7 +339,8 @@ def _arm_solution(model: UvmsModel, arm: int, x: float, y: float, c: float, s: f
     lever = (by - k1y, k1x - bx,
              by - k2y, k2x - bx, o1y - k2y, k2x - o1x,
              by - k3y, k3x - bx, o1y - k3y, k3x - o1x, o2y - k3y, k3x - o2x)
-    return (q1, q2, phr - q1 - q2), g, links, lever
+    residual = max(abs(o2x + l3 * c123 - pbx), abs(o2y + l3 * s123 - pby))
+    return (q1, q2, phr - q1 - q2), g, links, lever, residual
 
 
 def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None = None) -> None:
@@ -353,8 +368,9 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
         raise WorkspaceError(f"non-finite configuration q_u = {[x, y, psi, qV]}{when}")
     c, s = math.cos(psi), math.sin(psi)
     working, clamping = model.tool_targets(qV)
-    qw, gw, lw, pw = _arm_solution(model, 0, x, y, c, s, psi, working, time)
-    qc, gc, lc, pc = _arm_solution(model, 1, x, y, c, s, psi, clamping, time)
+    qw, gw, lw, pw, rw = _arm_solution(model, 0, x, y, c, s, psi, working, time)
+    qc, gc, lc, pc, rc = _arm_solution(model, 1, x, y, c, s, psi, clamping, time)
+    data.closure = max(rw, rc)
     data._scratch[data._index] = (x, y, psi, *qw, *qc, qV, *gw, *gc, *gw, *gc,
                                   c, s, -s, c, c, s, -s, c, *lw, *lc, *pw, *pc)
 
@@ -362,18 +378,13 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
 def compute_dynamics(model: UvmsModel, data: UvmsData) -> None:
     """Reduced mass and drag matrices ``M_u``, ``D_u`` (4 x 4) at the configuration of the
     last :func:`compute_kinematics` call, into ``data``."""
-    # Link twists K_link = Q T + P G (G: the arm's rows of Gamma); vehicle rows T; valve e4.
-    G = data.Gamma[6:12].reshape(2, 3, 4)
-    K = data.K
-    K[:18].reshape(6, 3, 4)[:] = data._QT
-    links = K[:18].reshape(2, 9, 4)
-    links += np.matmul(data._P, G)
-    K[18:22] = data._Kv
-    # M_u and D_u in one batched product: rows scaled by sqrt(mass) and sqrt(drag).
-    weighted = K * model._body_sqrt
-    both = np.matmul(weighted.transpose(0, 2, 1), weighted)
-    data.M_u[:] = both[0]
-    data.D_u[:] = both[1]
+    # Link twists K_link = Q T + P G (G: the arm's rows of Gamma); the vehicle rows of K
+    # (T) and the valve row (e4) are already in place. Then M_u and D_u in one batched
+    # product of the rows scaled by sqrt(mass) and sqrt(drag). Four numpy calls.
+    np.matmul(data._P, data._G, out=data._PG)
+    np.add(data._QT_arms, data._PG, out=data._K_links)
+    np.multiply(data.K, model._body_sqrt, out=data._weighted)
+    np.matmul(data._weighted_T, data._weighted, out=data._MD)
 
 
 def tool_pose(model: UvmsModel, arm: int, x: float, y: float, psi: float,

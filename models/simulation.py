@@ -19,7 +19,7 @@ from allocation import Allocator, Status, make_allocator
 
 from .controller import Controller
 from .errors import DivergenceError
-from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel, closure_residual
+from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel
 from .params import Params, load_params
 from .plant import Plant
 from .thrusters import COMMAND_NAMES, ThrusterActuatorModel
@@ -66,7 +66,8 @@ class SimulationResult:
     residual : ndarray, shape (T,)
         ``max |A tau - b|`` of each allocation.
     constraint_violation : ndarray, shape (T,)
-        Closure residual of the true configuration (m / rad).
+        Closure residual of the true configuration: forward kinematics of both tools
+        against their targets on the plant's geometry (m).
     status_counts : dict of str to int
     summary : dict
         See :func:`summarize`.
@@ -213,7 +214,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             if weights_rec is None:
                 weights_rec = np.full((T, 12), np.nan)
             weights_rec[k] = weights
-        violation[k] = closure_residual(plant.model, plant.data.q_all)
+        violation[k] = plant.data.closure
         if k + 1 < T:
             cmd_rec[k] = plant.step(tau, None if commands is None else np.asarray(commands))
             applied_rec[k] = plant.applied
