@@ -25,7 +25,7 @@ import numpy as np
 from .actuators import ActuatorModel
 from .base import Allocator, Outcome
 from .problem import AllocationProblem
-from .qp.formulation import is_solution, optimal, recover, tie_break_cost
+from .qp.formulation import is_solution, optimal, polish, recover, tie_break_cost
 from .result import Status
 from .settings import solver_settings
 
@@ -125,11 +125,13 @@ class NlpAllocator(Allocator):
                       ca.Function("tau_of", [x, p], [tau]))
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        key = (problem.m, problem.n)
-        if key not in self._built:
-            self._built[key] = self._build(*key)
-        built = self._built[key]
-        solve = lambda target: self._run(built, target, warm_start, stage="least_cost")  # noqa: E731
+        built = self._built_for(problem)
+
+        def solve(target: AllocationProblem, start: np.ndarray | None = None):
+            # A row-reduced target has fewer rows: it needs its own NLP.
+            return self._run(self._built_for(target), target,
+                             warm_start if start is None else start, "least_cost")
+
         tau, info = solve(problem)
         outcome = optimal(problem, tau, info)
         if outcome is not None:
@@ -148,6 +150,12 @@ class NlpAllocator(Allocator):
         info_1.update(stage="two-stage", stage_two="failed, least residual kept",
                       commands=commands_1, least_residual=problem.residual(tau_1))
         return self._done(Outcome(tau_1, Status.INFEASIBLE, info_1))
+
+    def _built_for(self, problem: AllocationProblem) -> _Built:
+        key = (problem.m, problem.n)
+        if key not in self._built:
+            self._built[key] = self._build(*key)
+        return self._built[key]
 
     def _done(self, outcome: Outcome) -> Outcome:
         if "commands" in outcome.info:
@@ -184,6 +192,14 @@ class NlpAllocator(Allocator):
                 "iterations": int(stats["iter_count"])}
         if model:
             info["commands"] = x[free.size:]
+        tau = np.asarray(built.tau_of(x, p), dtype=float).ravel()
+        if model is None and stage == "least_cost":
+            # IPOPT stops inside the relaxed bounds; the active-set polish makes the
+            # result exact (and works from an early stop as well).
+            polished = polish(problem, tau)
+            info["polished"] = polished is not None
+            if polished is not None:
+                return polished, info
         if stats["return_status"] not in _SUCCESS or not np.all(np.isfinite(x)):
             return None, info
-        return np.asarray(built.tau_of(x, p), dtype=float).ravel(), info
+        return tau, info

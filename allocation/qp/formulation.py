@@ -11,6 +11,13 @@ Tie-break
     (measured on the UVMS-shaped benchmark: below 1e-11); the reported objective is
     always the unregularised one.
 
+Active-set polish
+    An approximate optimum (an interior-point result, or a solution a backend found but
+    flagged as inaccurate) is polished by fixing the bounds it touches and solving the
+    remaining equality-constrained QP in closed form; the polished point is used only
+    when it keeps the bounds, meets the demand and its bound multipliers have the right
+    sign (so it satisfies the KKT conditions exactly, up to round-off).
+
 Unreachable demand (two stages, as QCAT's ``sls_alloc``)
     Stage 1: ``tau_1 = argmin ||A tau - b||`` over the bounds (BVLS, see
     :func:`allocation.base.bounded_least_squares`). Stage 2: the least-cost ``tau``
@@ -30,8 +37,9 @@ from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import TIE_BREAK_WEIGHT
 
-# A feasible-problem solver: returns tau or None (failed), and details for ``info``.
-FeasibleSolve = Callable[[AllocationProblem], tuple[np.ndarray | None, dict]]
+# A solver of one problem from an optional starting point: returns tau or None (failed),
+# and details for ``info``.
+FeasibleSolve = Callable[[AllocationProblem, np.ndarray | None], tuple[np.ndarray | None, dict]]
 
 
 def tie_break_cost(problem: AllocationProblem) -> np.ndarray:
@@ -79,6 +87,46 @@ def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict) -> O
     return None
 
 
+def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float = 1e-6,
+           rounds: int = 8) -> np.ndarray | None:
+    """The active-set polish of an approximate optimum ``tau`` (module docs), or None.
+
+    Bounds within ``active_tol * max(1, |bound|)`` of ``tau`` start as active; each
+    round solves the equality-constrained QP on the free components, then fixes the
+    free components that left their bounds and frees the fixed ones whose multiplier
+    has the wrong sign (a primal-dual active-set step), for at most ``rounds`` rounds.
+    """
+    if tau is None or tau.shape != (problem.n,) or not np.isfinite(tau).all():
+        return None
+    lower, upper = problem.lower, problem.upper
+    with np.errstate(invalid="ignore"):  # infinite bounds give NaN margins: never active
+        at_lower = tau <= lower + active_tol * np.maximum(1.0, np.abs(lower))
+        at_upper = (tau >= upper - active_tol * np.maximum(1.0, np.abs(upper))) & ~at_lower
+    cost = tie_break_cost(problem)
+    for _ in range(rounds):
+        fixed = at_lower | at_upper
+        free = ~fixed
+        polished = np.where(at_lower, lower, np.where(at_upper, upper, tau))
+        A_free = problem.A[:, free]
+        demand = problem.b - problem.A[:, fixed] @ polished[fixed]
+        multipliers = np.zeros(problem.m)
+        if free.any():
+            root = 1.0 / np.sqrt(cost[free])
+            polished[free] = root * np.linalg.lstsq(A_free * root, demand, rcond=None)[0]
+            multipliers = np.linalg.lstsq(A_free.T, -2.0 * cost[free] * polished[free],
+                                          rcond=None)[0]
+        # Stationarity: gradient + mu_upper - mu_lower = 0 with mu >= 0.
+        gradient = 2.0 * cost * polished + problem.A.T @ multipliers
+        slack = 1e-9 * max(1.0, float(np.abs(gradient).max()))
+        release = (at_upper & (gradient > slack)) | (at_lower & (gradient < -slack))
+        below, above = free & (polished < lower), free & (polished > upper)
+        if not (release.any() or below.any() or above.any()):
+            return polished if is_solution(problem, polished) else None
+        at_lower = (at_lower & ~release) | below
+        at_upper = (at_upper & ~release) | above
+    return None
+
+
 def is_solution(problem: AllocationProblem, tau: np.ndarray | None) -> bool:
     """Whether ``tau`` is finite, meets the demand and keeps the bounds (tolerances)."""
     return optimal(problem, tau, {}) is not None
@@ -88,39 +136,50 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict) -> Out
     """What to do when the direct solve did not return a solution.
 
     Decides between an unreachable demand (two stages, INFEASIBLE), a rank-deficient
-    ``A`` (solve the row-reduced problem, OPTIMAL) and a solver failure on a reachable
-    demand (FAILED, with the bounded least-squares ``tau``, which meets the demand).
+    ``A`` or a solver that failed from its default start (solve again, row-reduced when
+    ``A`` is rank-deficient, started at the bounded least-squares point: OPTIMAL), and
+    a solver failure on a reachable demand (FAILED, with the bounded least-squares
+    ``tau``, which meets the demand) unless the active-set polish started from that
+    point reaches a KKT point (OPTIMAL, ``info["polished"]`` says so). The restart
+    matters in practice: qpsolvers'
+    DAQP interface gives equality rows a lower bound of -1e30, from which DAQP 0.11
+    reports some feasible problems infeasible; started at a feasible point it solves.
     """
     least_squares = bounded_least_squares(problem)
     least_residual = problem.residual(least_squares)
     if not demand_met(problem, least_residual):
         reachable = problem.with_demand(problem.A @ least_squares)
-        tau, details = _solve_reduced(reachable, solve)
+        tau, details = _solve_reduced(reachable, solve, least_squares)
         stage_two = is_solution(reachable, tau)
         info.update(details, stage="two-stage", least_residual=least_residual,
                     stage_two="solved" if stage_two else "failed, bounded least squares kept")
         return Outcome(tau if stage_two else least_squares, Status.INFEASIBLE, info)
-    tau, details = _solve_reduced(problem, solve)
-    info.update(details)
+    tau, details = _solve_reduced(problem, solve, least_squares)
+    info.update(details, restarted="from bounded least squares")
     outcome = optimal(problem, tau, info)
     if outcome is not None:
         return outcome
+    polished = polish(problem, least_squares, rounds=4 * problem.n)
+    if polished is not None:
+        info["polished"] = "from bounded least squares"
+        return Outcome(polished, Status.OPTIMAL, info)
     info.setdefault("error", "solver returned no solution on a reachable demand")
     info["fallback"] = "bounded least squares"
     return Outcome(least_squares, Status.FAILED, info)
 
 
-def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve):
+def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve, start: np.ndarray):
     reduced = row_reduced(problem)
     if reduced is None:
-        return solve(problem)
-    tau, details = solve(reduced)
+        return solve(problem, start)
+    tau, details = solve(reduced, start)
     details["row_reduced"] = f"rank {reduced.m} of {problem.m} rows"
     return tau, details
 
 
 def solve_exact(problem: AllocationProblem, solve: FeasibleSolve) -> Outcome:
-    """Solve directly, and :func:`recover` if that gives no solution."""
-    tau, info = solve(problem)
+    """Solve directly (``solve(problem, None)``), and :func:`recover` if that gives no
+    solution."""
+    tau, info = solve(problem, None)
     outcome = optimal(problem, tau, info)
     return outcome if outcome is not None else recover(problem, solve, info)

@@ -3,6 +3,9 @@
     minimise    1/2 tau^T P tau,   P = 2 diag(c')      (c': tie-break cost, see formulation)
     subject to  A tau = b,  lower <= tau <= upper
 
+Every result is then polished (:func:`~allocation.qp.formulation.polish`): the
+backend identifies the active bounds, exact linear algebra finishes the job.
+
 Backend settings come from ``data/defaults.toml`` (one table per backend) and can be
 overridden by keyword options. OSQP, a first-order method, is run at
 ``eps_abs = eps_rel = 1e-10`` with polishing: at its defaults (1e-3) about a fifth of
@@ -20,7 +23,8 @@ from scipy import sparse
 from ..base import Allocator, Outcome
 from ..problem import AllocationProblem
 from ..settings import solver_settings
-from .formulation import solve_exact, tie_break_cost
+from .formulation import polish, solve_exact, tie_break_cost
+from .native import solve_daqp
 
 
 def qpsolvers_backends() -> list[str]:
@@ -47,13 +51,12 @@ class QpsolversAllocator(Allocator):
         self.name = f"qp:{backend}"
         self.settings = solver_settings(backend) | settings
         self._sparse = backend not in qpsolvers.dense_solvers
-        self._warm_start: np.ndarray | None = None
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        self._warm_start = warm_start
-        return solve_exact(problem, self._solve_feasible)
+        return solve_exact(problem, lambda target, start: self._solve_from(
+            target, warm_start if start is None else start))
 
-    def _solve_feasible(self, problem: AllocationProblem):
+    def _solve_from(self, problem: AllocationProblem, warm_start: np.ndarray | None):
         diagonal = 2.0 * tie_break_cost(problem)
         if self._sparse:
             P = sparse.diags(diagonal, format="csc")
@@ -67,12 +70,27 @@ class QpsolversAllocator(Allocator):
                                lb=lower, ub=upper)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # qpsolvers warns about conversions, not errors
-            solution = qpsolvers.solve_problem(qp, self.backend, initvals=self._warm_start,
+            solution = qpsolvers.solve_problem(qp, self.backend, initvals=warm_start,
                                                **self.settings)
         info = {"solver": self.name, "found": bool(solution.found)}
         iterations = getattr(solution, "extras", {}).get("iter")
         if iterations is not None:
             info["iterations"] = iterations
-        if not solution.found or solution.x is None:
-            return None, info
-        return np.asarray(solution.x, dtype=float), info
+        tau = None if solution.x is None else np.asarray(solution.x, dtype=float)
+        if not solution.found and self.backend == "daqp":
+            # qpsolvers (4.13) gives DAQP's equality rows the lower bound -1e30, from which
+            # DAQP 0.11 reports some feasible problems infeasible; the same solver called
+            # with both bounds at b solves them.
+            tau, details = solve_daqp(problem, warm_start, **self.settings)
+            info.update(details, workaround="native daqp call (qpsolvers equality bounds)")
+        else:
+            # Interior-point and first-order backends stop near the optimum (PIQP has
+            # left stationarity errors of 2e-4 at eps 1e-10) and HiGHS flags solutions
+            # whose rows are off by 1e-4: the active-set polish makes either exact.
+            polished = polish(problem, tau)
+            info["polished"] = polished is not None
+            if polished is not None:
+                tau = polished
+            elif not solution.found:
+                tau = None
+        return tau, info

@@ -1,0 +1,297 @@
+"""Every allocator honours the interface; the exact ones reach the optimum.
+
+Optimality is checked by the tests themselves (KKT conditions with multipliers fitted
+here, agreement across independent solvers, closed forms), never by a solver's word.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import feasible_problems, kkt_violation
+from hypothesis import HealthCheck, given, settings
+
+from allocation import (
+    AllocationProblem,
+    Allocator,
+    Outcome,
+    Status,
+    available_allocators,
+    make_allocator,
+    register_allocator,
+    w_fixed,
+)
+
+EXACT = [name for name in available_allocators()
+         if name == "qp" or name.startswith(("qp:", "nlp:"))]
+REQUIRED = {"wpi", "qp", "qp:osqp", "qp:clarabel", "qp:daqp", "nlp:ipopt"}
+GAP, RESIDUAL = 1e-6, 1e-8
+SLOW = settings(max_examples=40, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
+
+
+@pytest.fixture(scope="module")
+def exact_allocators():
+    return {name: make_allocator(name) for name in EXACT}
+
+
+def test_registry_lists_what_is_installed():
+    names = available_allocators()
+    assert REQUIRED <= set(names)
+    import qpsolvers
+    assert {f"qp:{backend}" for backend in qpsolvers.available_solvers} <= set(names)
+    for name in names:
+        if name == "taguchi":
+            continue
+        allocator = make_allocator(name)
+        assert isinstance(allocator, Allocator) and allocator.name == name
+
+
+def test_unknown_allocator_lists_the_available_ones():
+    with pytest.raises(ValueError, match=r"available: .*qp:daqp"):
+        make_allocator("qp:nonexistent")
+    with pytest.raises(ValueError, match="unknown"):
+        make_allocator("simplex")
+
+
+def test_register_allocator_at_run_time():
+    register_allocator("test:wpi-ones", lambda: make_allocator("wpi", weights=np.ones(3)))
+    assert "test:wpi-ones" in available_allocators()
+    assert make_allocator("test:wpi-ones").weights.tolist() == [1.0, 1.0, 1.0]
+
+
+@SLOW
+@given(feasible_problems())
+def test_exact_allocators_satisfy_kkt_and_agree(exact_allocators, problem):
+    results = {name: allocator.allocate(problem) for name, allocator in exact_allocators.items()}
+    objectives = []
+    for name, result in results.items():
+        assert result.status is Status.OPTIMAL, (name, result.info)
+        assert result.residual <= RESIDUAL * problem.demand_scale, name
+        assert result.bound_violation <= 1e-9 * problem.bound_scale, name
+        violation = kkt_violation(problem, result.tau)
+        assert violation["stationarity"] <= 1e-5, (name, violation)
+        assert violation["dual_sign"] <= 1e-5, (name, violation)
+        assert result.objective == pytest.approx(problem.objective(result.tau))
+        objectives.append(result.objective)
+    best = min(objectives)
+    for name, result in results.items():
+        assert result.objective - best <= GAP * max(best, 1e-9) + 1e-12, (name, objectives)
+
+
+def test_exact_allocators_on_rank_deficient_a_with_zero_costs(exact_allocators):
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 8))
+    A[2] = 2.0 * A[0] - A[1]
+    tau0 = rng.normal(size=8)
+    cost = np.array([0, 0, 1, 1, 2, 0, 1, 3], dtype=float)
+    problem = AllocationProblem(A, A @ tau0, cost, tau0 - 0.3, tau0 + 0.3)
+    objectives = {}
+    for name, allocator in exact_allocators.items():
+        result = allocator.allocate(problem)
+        assert result.status is Status.OPTIMAL, (name, result.info)
+        assert kkt_violation(problem, result.tau)["stationarity"] <= 1e-5, name
+        objectives[name] = result.objective
+    best = min(objectives.values())
+    assert max(objectives.values()) - best <= GAP * best
+
+
+def test_zero_cost_tie_break_is_the_least_squared_zero_cost_effort():
+    # Two free zero-cost actuators share a demand: the tie-break splits it evenly.
+    problem = AllocationProblem([[1.0, 1.0, 1.0]], [4.0], [0.0, 0.0, 1.0])
+    result = make_allocator("qp").allocate(problem)
+    np.testing.assert_allclose(result.tau, [2.0, 2.0, 0.0], atol=1e-6)
+    assert result.objective == pytest.approx(problem.objective(result.tau))
+    assert result.objective < 1e-10
+
+
+def test_unbounded_optimum_is_the_cost_weighted_closed_form(exact_allocators):
+    rng = np.random.default_rng(7)
+    A, cost = rng.normal(size=(4, 12)), rng.uniform(0.5, 2.0, 12)
+    b = rng.normal(size=4)
+    closed_form = (A.T / cost[:, None]) @ np.linalg.solve((A / cost) @ A.T, b)
+    problem = AllocationProblem(A, b, cost)
+    for name, allocator in exact_allocators.items():
+        np.testing.assert_allclose(allocator.allocate(problem).tau, closed_form, atol=1e-6,
+                                   err_msg=name)
+
+
+@given(feasible_problems(bounded=False, zero_costs=False, rank_deficient=False))
+def test_wpi_is_the_closed_form_and_minimises_the_weighted_norm(problem):
+    rng = np.random.default_rng(problem.n)
+    weights = rng.uniform(0.1, 10.0, size=problem.n)
+    result = make_allocator("wpi", weights=weights).allocate(problem)
+    W_inverse = np.diag(1.0 / weights)
+    gram = problem.A @ W_inverse @ problem.A.T
+    expected = W_inverse @ problem.A.T @ np.linalg.inv(gram) @ problem.b
+    np.testing.assert_allclose(result.tau, expected, rtol=1e-8, atol=1e-9)
+    assert result.status is Status.SUBOPTIMAL
+    # Any other solution of A tau = b (tau + null-space step) has a larger weighted norm.
+    null_space = np.linalg.svd(problem.A)[2][problem.m:]
+    for step in null_space[:3]:
+        other = result.tau + 0.1 * step
+        assert other @ (weights * other) > result.tau @ (weights * result.tau)
+
+
+def test_wpi_default_is_w_fixed_and_larger_weight_means_smaller_effort():
+    assert make_allocator("wpi").weights_for(12).tolist() == w_fixed().tolist()
+    assert w_fixed()[3] == 614.0
+    A = np.array([[1.0, 1.0]])
+    tau = make_allocator("wpi", weights=[1.0, 4.0]).allocate(
+        AllocationProblem(A, [5.0], [1.0, 1.0])).tau
+    np.testing.assert_allclose(tau, [4.0, 1.0])
+
+
+def test_wpi_rejects_bad_weights():
+    for weights, message in (([1.0, -1.0], "> 0"), ([1.0, np.nan], "finite"),
+                             ([[1.0, 1.0]], "one-dimensional")):
+        with pytest.raises(ValueError, match=message):
+            make_allocator("wpi", weights=weights)
+    allocator = make_allocator("wpi", weights=[1.0, 2.0])
+    result = allocator.allocate(AllocationProblem([[1.0, 1.0, 1.0]], [1.0], [1.0, 1.0, 1.0]))
+    assert result.status is Status.FAILED and "weights" in result.info["error"]
+
+
+def test_wpi_on_unreachable_demand_is_the_weighted_least_squares():
+    problem = AllocationProblem([[1.0, 1.0], [1.0, 1.0]], [1.0, 3.0], [1.0, 1.0])
+    result = make_allocator("wpi", weights=[1.0, 1.0]).allocate(problem)
+    assert result.status is Status.INFEASIBLE
+    np.testing.assert_allclose(result.tau, [1.0, 1.0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_unreachable_demand_gives_least_residual_then_least_cost(exact_allocators, seed):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(3, 6))
+    cost = rng.uniform(0.5, 2.0, 6)
+    cost[0] = 0.0
+    problem = AllocationProblem(A, 50.0 * rng.normal(size=3), cost, -np.ones(6), np.ones(6))
+    # Independent reference: stage 1 by a fine sampled search is too weak, so use the
+    # defining property instead: no point of the box has a smaller residual norm, checked
+    # against scipy's trust-region least squares.
+    from scipy.optimize import lsq_linear
+    reference = lsq_linear(A, problem.b, bounds=(-1, 1), method="trf", tol=1e-12)
+    least = np.linalg.norm(A @ reference.x - problem.b)
+    for name, allocator in exact_allocators.items():
+        result = allocator.allocate(problem)
+        assert result.status is Status.INFEASIBLE, name
+        assert np.all(np.isfinite(result.tau)) and result.bound_violation <= 1e-9, name
+        assert np.linalg.norm(A @ result.tau - problem.b) <= least * (1 + 1e-6) + 1e-9, name
+
+
+def test_unreachable_demand_second_stage_minimises_cost():
+    # tau1 + tau2 is reachable only up to 2; any split with tau1 + tau2 = 2 within [-1, 1]
+    # is forced here to (1, 1); a third actuator outside the equality stays at 0.
+    problem = AllocationProblem([[1.0, 1.0, 0.0]], [5.0], [1.0, 1.0, 1.0], -np.ones(3),
+                                np.ones(3))
+    for name in ("qp", "qp:clarabel", "nlp:ipopt"):
+        result = make_allocator(name).allocate(problem)
+        assert result.status is Status.INFEASIBLE
+        np.testing.assert_allclose(result.tau, [1.0, 1.0, 0.0], atol=1e-6)
+
+
+class _Exploding(Allocator):
+    name = "test:exploding"
+
+    def _solve(self, problem, warm_start):
+        raise RuntimeError("solver crashed")
+
+
+class _NaN(Allocator):
+    name = "test:nan"
+
+    def _solve(self, problem, warm_start):
+        return Outcome(np.full(problem.n, np.nan), Status.OPTIMAL, {})
+
+
+@pytest.mark.parametrize("allocator", [_Exploding(), _NaN()])
+def test_a_failing_solver_is_a_status_with_a_finite_fallback(allocator):
+    problem = AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0], [-2.0, -2.0], [2.0, 2.0])
+    result = allocator.allocate(problem)
+    assert result.status is Status.FAILED
+    assert np.all(np.isfinite(result.tau)) and result.residual < 1e-9
+    assert result.info["fallback"] == "bounded least squares" and result.info["error"]
+
+
+def test_solver_failure_inside_a_real_backend_is_reported_not_raised():
+    # An iteration limit of 1 makes DAQP give up on a problem with active bounds.
+    problem = AllocationProblem(np.ones((1, 4)), [3.5], np.ones(4), -np.ones(4), np.ones(4))
+    result = make_allocator("qp", iter_limit=1).allocate(problem)
+    assert result.status in (Status.OPTIMAL, Status.FAILED)
+    assert np.all(np.isfinite(result.tau)) and result.residual < 1e-8
+    if result.status is Status.FAILED:
+        assert "fallback" in result.info
+
+
+def test_allocation_fields_and_timing():
+    problem = AllocationProblem([[1.0, 2.0]], [2.0], [1.0, 1.0], [-1.0, -1.0], [1.0, 1.0])
+    result = make_allocator("qp").allocate(problem)
+    np.testing.assert_allclose(result.tau, [0.4, 0.8], atol=1e-9)
+    assert result.objective == pytest.approx(0.8)
+    assert result.solve_time > 0 and result.info["solver"] == "qp" and result.success
+
+
+class _Tilting:
+    """Two thrusters of magnitude f_i and angle alpha_i giving (Fx, Fy): a toy model."""
+
+    indices = (0, 1)
+    command_names = ("f1", "alpha1", "f2", "alpha2")
+    command_lower = np.array([0.0, -np.pi, 0.0, -np.pi])
+    command_upper = np.array([3.0, np.pi, 3.0, np.pi])
+
+    def effort(self, v):
+        return ca.vertcat(v[0] * ca.cos(v[1]) + v[2] * ca.cos(v[3]),
+                          v[0] * ca.sin(v[1]) + v[2] * ca.sin(v[3]))
+
+    def constraints(self, v, previous, dt):
+        rate = ca.vertcat(v[1] - previous[1], v[3] - previous[3]) / dt
+        return rate, np.full(2, -2.0), np.full(2, 2.0)
+
+    def command_cost(self, v):
+        return 1e-6 * (v[0] ** 2 + v[2] ** 2)
+
+    def __init__(self, initial_tilts=(0.0, np.pi / 2)):
+        self.initial = np.array([0.0, initial_tilts[0], 0.0, initial_tilts[1]])
+
+    def initial_commands(self):
+        return self.initial
+
+
+def test_nlp_with_an_actuator_model_meets_the_demand_and_the_model_limits():
+    A = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5]])
+    problem = AllocationProblem(A, [2.0, 1.0], [0.0, 0.0, 1.0], [-10, -10, -1], [10, 10, 1])
+    nlp = make_allocator("nlp:ipopt", actuator_model=_Tilting(), dt=1.0)
+    result = nlp.allocate(problem)
+    assert result.status is Status.OPTIMAL, result.info
+    v = result.info["commands"]
+    produced = [v[0] * np.cos(v[1]) + v[2] * np.cos(v[3]),
+                v[0] * np.sin(v[1]) + v[2] * np.sin(v[3])]
+    np.testing.assert_allclose(result.tau[:2], produced, atol=1e-8)
+    assert result.residual < 1e-8 and abs(result.tau[2]) < 1e-6  # the joint is not needed
+    assert abs(v[1] - 0.0) <= 2.0 + 1e-9 and abs(v[3] - np.pi / 2) <= 2.0 + 1e-9  # rate limits
+    np.testing.assert_allclose(nlp.previous_commands, v)
+
+
+def test_nlp_actuator_model_rate_limit_binds():
+    # Both thrusters start pointing along x. A pure y demand needs them turned by pi/2;
+    # one step of dt = 0.1 s allows 0.2 rad, within which no non-negative thrust gives
+    # Fx = 0 and Fy > 0: the joint must take the demand, cost 2^2 = 4.
+    A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    problem = AllocationProblem(A, [0.0, 2.0], [0.0, 0.0, 1.0], [-10, -10, -5], [10, 10, 5])
+    model = _Tilting(initial_tilts=(0.0, 0.0))
+    limited = make_allocator("nlp:ipopt", actuator_model=model, dt=0.1)
+    first = limited.allocate(problem)
+    unlimited = make_allocator("nlp:ipopt", actuator_model=model).allocate(problem)
+    assert first.status is Status.OPTIMAL and unlimited.status is Status.OPTIMAL
+    assert first.objective == pytest.approx(4.0, rel=1e-6)
+    assert unlimited.objective < 1e-6
+    tilt_change = first.info["commands"][[1, 3]] - model.initial[[1, 3]]
+    assert np.all(np.abs(tilt_change) <= 0.2 + 1e-9)
+
+
+def test_nlp_rejects_bad_options():
+    with pytest.raises(ValueError, match="dt"):
+        make_allocator("nlp:ipopt", dt=-1.0)
+    with pytest.raises(ValueError, match="actuator_model"):
+        make_allocator("nlp:ipopt", actuator_model=object())
