@@ -11,6 +11,7 @@ transposed constraint Jacobian ``Gamma^T`` and ``b`` the controller's demand ``u
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -63,6 +64,8 @@ class AllocationProblem:
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        # Built every control step: a few numpy reductions decide that all is well, and
+        # the slower search for *what* is wrong runs only once one of them has failed.
         A = _as_float_array(self.A, "A", 2)
         m, n = A.shape
         if m == 0 or n == 0:
@@ -73,16 +76,24 @@ class AllocationProblem:
             raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
         if cost.shape != (n,):
             raise ValueError(f"cost must have shape ({n},) to match A {A.shape}, got {cost.shape}")
-        for name, array in (("A", A), ("b", b), ("cost", cost)):
-            if not np.all(np.isfinite(array)):
-                raise ValueError(f"{name} must be finite (found NaN or inf)")
-        if np.any(cost < 0):
+        # NaN and inf propagate into a sum (a finite sum that overflows only costs the
+        # detailed check).
+        if not math.isfinite(A.sum() + b.sum() + cost.sum()):
+            for name, array in (("A", A), ("b", b), ("cost", cost)):
+                if not np.isfinite(array).all():
+                    raise ValueError(f"{name} must be finite (found NaN or inf)")
+        if cost.min() < 0:
             raise ValueError(f"cost must be >= 0, negative at indices {np.flatnonzero(cost < 0)}")
         lower = self._bound(self.lower, "lower", n, -np.inf)
         upper = self._bound(self.upper, "upper", n, np.inf)
-        if np.any(lower > upper):
-            raise ValueError(f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
-        if np.any(lower == np.inf) or np.any(upper == -np.inf):
+        # max/min return NaN if there is one, and NaN fails every comparison.
+        if not (lower.max() < np.inf and upper.min() > -np.inf and (lower <= upper).all()):
+            for name, array in (("lower", lower), ("upper", upper)):
+                if np.isnan(array).any():
+                    raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
+            if np.any(lower > upper):
+                raise ValueError(
+                    f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
             raise ValueError("lower may not be +inf and upper may not be -inf")
         names = self.names
         if names is not None:
@@ -104,8 +115,6 @@ class AllocationProblem:
         array = _as_float_array(value, name, 1)
         if array.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
-        if np.any(np.isnan(array)):
-            raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
         return array
 
     @property
@@ -160,4 +169,32 @@ class AllocationProblem:
 
     def with_demand(self, b: Sequence[float] | np.ndarray) -> AllocationProblem:
         """The same problem with another demand ``b`` (shape ``(m,)``)."""
-        return AllocationProblem(self.A, b, self.cost, self.lower, self.upper, self.names)
+        return self.updated(b=b)
+
+    def updated(self, A: np.ndarray | None = None,
+                b: Sequence[float] | np.ndarray | None = None) -> AllocationProblem:
+        """This problem with ``A`` and/or ``b`` replaced, for the next control step.
+
+        Cost, bounds and names are shared (they were validated once); only the new
+        ``A`` (same shape) and ``b`` are checked, so this is several times cheaper than
+        the constructor. Raises ValueError, naming the argument, as the constructor does.
+        """
+        new_A = self.A if A is None else _as_float_array(A, "A", 2)
+        new_b = self.b if b is None else _as_float_array(b, "b", 1)
+        if new_A.shape != self.A.shape:
+            raise ValueError(f"A must keep shape {self.A.shape}, got {new_A.shape}")
+        if new_b.shape != self.b.shape:
+            raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
+        if not math.isfinite(new_A.sum() + new_b.sum()):
+            name = "A" if not np.isfinite(new_A).all() else "b"
+            raise ValueError(f"{name} must be finite (found NaN or inf)")
+        problem = object.__new__(AllocationProblem)
+        for attribute, value in (("A", new_A), ("b", new_b), ("cost", self.cost),
+                                 ("lower", self.lower), ("upper", self.upper),
+                                 ("names", self.names), ("_cache", {})):
+            object.__setattr__(problem, attribute, value)
+        if "tie_break_cost" in self._cache:  # depends on the cost only
+            problem._cache["tie_break_cost"] = self._cache["tie_break_cost"]
+        if "bound_scale" in self._cache:
+            problem._cache["bound_scale"] = self._cache["bound_scale"]
+        return problem

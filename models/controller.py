@@ -64,6 +64,8 @@ class Controller:
         self.lower, self.upper = allocation_bounds(model)
         self.names = ACTUATOR_NAMES
         self._previous_tau: np.ndarray | None = None
+        # Cost, bounds and names are validated once; each step swaps in A and b only.
+        self._problem: AllocationProblem | None = None
 
     def demand(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
                qdd_d: np.ndarray, time: float | None = None) -> np.ndarray:
@@ -89,8 +91,12 @@ class Controller:
             Whether this step called ``allocate`` (a search) rather than ``reallocate``.
         """
         u = self.demand(q, qd, q_d, qd_d, qdd_d, time)
-        problem = AllocationProblem(self.data.Gamma.T, u, self.cost, self.lower, self.upper,
-                                    self.names)
+        if self._problem is None:
+            problem = AllocationProblem(self.data.Gamma.T, u, self.cost, self.lower, self.upper,
+                                        self.names)
+        else:
+            problem = self._problem.updated(self.data.Gamma.T, u)
+        self._problem = problem
         searched = k % self.search_every == 0
         call = self.allocator.allocate if searched else self.allocator.reallocate
         allocation = call(problem, self._previous_tau)

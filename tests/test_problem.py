@@ -49,3 +49,19 @@ def test_caller_arrays_are_not_modified_or_aliased():
     A_in[0, 0] = 99.0
     assert problem.A[0, 0] == 1.0
     assert np.all(np.isneginf(problem.lower)) and np.all(np.isposinf(problem.upper))
+
+
+def test_updated_shares_the_validated_parts_and_checks_the_new_ones():
+    problem = AllocationProblem(**GOOD)
+    next_step = problem.updated(A=2 * A, b=[3.0, 4.0])
+    assert next_step.cost is problem.cost and next_step.lower is problem.lower
+    np.testing.assert_array_equal(next_step.A, 2 * A)
+    np.testing.assert_array_equal(next_step.b, [3.0, 4.0])
+    np.testing.assert_array_equal(problem.b, [1.0, 2.0])  # the original is untouched
+    with pytest.raises(ValueError):
+        next_step.A[0, 0] = 1.0
+    for changes, argument in (({"A": A[:1]}, "A"), ({"b": [1.0]}, "b"),
+                              ({"A": np.full_like(A, np.nan)}, "A"),
+                              ({"b": [np.inf, 0.0]}, "b")):
+        with pytest.raises(ValueError, match=argument):
+            problem.updated(**changes)
