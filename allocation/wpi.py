@@ -59,17 +59,55 @@ def weighted_pseudoinverse(A: np.ndarray, b: np.ndarray, weights: np.ndarray) ->
         If ``A W^-1 A^T`` is singular (rank-deficient ``A``); see
         :func:`weighted_pseudoinverse_lstsq` for that case.
     """
-    inverse = 1.0 / weights
-    if inverse.ndim == 1:
+    if np.ndim(weights) == 1:
         # One system: LAPACK's Cholesky solve directly (the Gram matrix is symmetric
         # positive definite for full-row-rank A), a fifth of numpy.linalg.solve's overhead.
+        inverse = 1.0 / weights
         _, multipliers, status = lapack.dposv((A * inverse).dot(A.T), b)
         if status != 0:
             raise np.linalg.LinAlgError(f"A W^-1 A^T is not positive definite (dposv {status})")
         return inverse * multipliers.dot(A)
-    gram = (A * inverse[..., None, :]) @ A.T
-    multipliers = np.linalg.solve(gram, np.broadcast_to(b, gram.shape[:-1])[..., None])[..., 0]
-    return inverse * (multipliers @ A)
+    return PseudoinverseBatch(A, b)(weights)
+
+
+class PseudoinverseBatch:
+    """Weighted pseudoinverse solutions of one ``(A, b)`` for many weight vectors.
+
+    The Gram matrices ``A W^-1 A^T = sum_i w_i^-1 a_i a_i^T`` of ``k`` weight vectors
+    are one ``(k, n) @ (n, m*m)`` product with the columns' outer products, which are
+    computed once here; then one batched ``numpy.linalg.solve``. Built once per
+    ``(A, b)`` (a Taguchi determination evaluates 8 x 27 weight vectors on one).
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, n), full row rank
+    b : ndarray, shape (m,)
+    """
+
+    def __init__(self, A: np.ndarray, b: np.ndarray) -> None:
+        m, n = A.shape
+        self.A = A
+        self.b = b
+        self._outer = (A[:, None, :] * A[None, :, :]).reshape(m * m, n).T.copy()
+        self._rhs: dict[int, np.ndarray] = {}
+
+    def __call__(self, weights: np.ndarray) -> np.ndarray:
+        """``W^-1 A^T (A W^-1 A^T)^-1 b`` per row of ``weights`` (k, n) -> (k, n).
+
+        Raises numpy.linalg.LinAlgError if a Gram matrix is singular.
+        """
+        inverse = 1.0 / weights
+        return inverse * self.multipliers(inverse).dot(self.A)
+
+    def multipliers(self, inverse: np.ndarray) -> np.ndarray:
+        """``(A W^-1 A^T)^-1 b`` per row of the inverse weights ``inverse`` (k, n) -> (k, m)."""
+        k = inverse.shape[0]
+        m = self.b.shape[0]
+        rhs = self._rhs.get(k)
+        if rhs is None:
+            rhs = self._rhs[k] = np.ascontiguousarray(np.broadcast_to(self.b[:, None], (k, m, 1)))
+        gram = inverse.dot(self._outer).reshape(k, m, m)
+        return np.linalg.solve(gram, rhs)[..., 0]
 
 
 def weighted_pseudoinverse_lstsq(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:

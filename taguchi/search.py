@@ -7,8 +7,8 @@ One *determination* runs ``iterations`` rounds from a start ``w`` (the paper's
    of the current ``w_i`` (paper, Eq. 28). Symbols (0-based) 0 = I (``w(1+d)``),
    1 = O (``w``), 2 = D (``w(1-d)``); the paper's 1-based coding 1 = I, 2 = O, 3 = D is
    derived from its example (experiment 7, variable 4, level D: 614 -> 307).
-2. ``tau_N = WPI(W_N) b`` for all runs at once: one batched
-   :func:`allocation.wpi.weighted_pseudoinverse` call.
+2. ``tau_N = WPI(W_N) b`` for all runs at once: one
+   :class:`allocation.wpi.PseudoinverseBatch` call (one Gram product, one batched solve).
 3. ``y_N = sum_{i counted} tau_N,i^2`` (paper, Eq. 30; the six joints by default),
    optionally plus a penalty on bound excess (``limit_aware``, ours).
 4. Sensitivity of level ``lv`` of variable ``i``, smaller-the-better S/N (Eq. 31-32):
@@ -48,7 +48,7 @@ from time import perf_counter
 
 import numpy as np
 
-from allocation.wpi import weighted_pseudoinverse
+from allocation.wpi import PseudoinverseBatch, weighted_pseudoinverse
 
 from .arrays import basic_factors, three_level_array
 
@@ -199,10 +199,11 @@ class SearchPlan:
         best_weights = best_tau = None
         penalised = penalty > 0.0
         done = iterations
+        batch = PseudoinverseBatch(A, b)  # the columns' outer products, once per determination
         for it in range(iterations):
             # w + (w d) s rather than w (1 + d s): one (runs, n) operation fewer.
             experiments = w + (w * d) * signs
-            tau = weighted_pseudoinverse(A, b, experiments)
+            tau = batch(experiments)
             y = np.square(tau).dot(counted)
             if penalised:
                 excess = np.maximum(tau - upper, lower - tau)
