@@ -77,8 +77,9 @@ def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict) -> O
     meets the demand and keeps the bounds to the tolerances; else None.
 
     Solvers' own success flags are not trusted alone: this is checked on every result.
+    A NaN or inf in ``tau`` makes the residual NaN, which fails the demand check.
     """
-    if tau is None or tau.shape != (problem.n,) or not np.isfinite(tau).all():
+    if tau is None or tau.shape != (problem.n,):
         return None
     residual = problem.residual(tau)
     violation = problem.bound_violation(tau)

@@ -26,6 +26,7 @@ from ..settings import solver_settings
 from .formulation import optimal, recover, tie_break_cost
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
+_SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
 
 
 def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
@@ -33,15 +34,17 @@ def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
     """One call of DAQP's native API on ``problem`` (module docs); ``tau`` is None unless
     DAQP reports success (exit flag 1)."""
     n, m = problem.n, problem.m
-    sense = np.zeros(n + m, dtype=np.int32)
-    sense[n:] = _EQUALITY
+    sense = _SENSE.get((n, m))
+    if sense is None:
+        sense = _SENSE[(n, m)] = np.zeros(n + m, dtype=np.int32)
+        sense[n:] = _EQUALITY
     if warm_start is not None:
         settings = settings | {"primal_start": np.array(warm_start, dtype=float)}
     # DAQP writes into its arrays and refuses read-only ones, so it gets fresh copies.
     tau, _, exitflag, details = daqp.solve(
         np.diag(2.0 * tie_break_cost(problem)), np.zeros(n), np.array(problem.A),
         np.concatenate((problem.upper, problem.b)), np.concatenate((problem.lower, problem.b)),
-        sense, **settings)
+        sense.copy(), **settings)
     info = {"exitflag": exitflag, "iterations": details["iterations"]}
     return (tau if exitflag == 1 else None), info
 
