@@ -151,15 +151,27 @@ class WeightedPseudoinverse(Allocator):
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         weights = self.weights_for(problem.n)
-        info = {"solver": self.name, "weights": weights}
-        try:
+        return pseudoinverse_outcome(problem, weights, {"solver": self.name, "weights": weights})
+
+
+def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info: dict,
+                          tau: np.ndarray | None = None) -> Outcome:
+    """The weighted pseudoinverse's answer to ``problem`` as an allocator outcome.
+
+    The closed form (or ``tau``, when the caller already computed it) if it meets the
+    demand; otherwise (a singular or ill-conditioned ``A W^-1 A^T``) the least-squares
+    form, which also tells whether the demand is reachable at all. Status SUBOPTIMAL
+    when the demand is met, INFEASIBLE when it is outside the range of ``A``.
+    """
+    try:
+        if tau is None:
             tau = weighted_pseudoinverse(problem.A, problem.b, weights)
-            residual = problem.residual(tau)
-            if demand_met(problem, residual):
-                return Outcome(tau, Status.SUBOPTIMAL, info, residual)
-        except np.linalg.LinAlgError:
-            pass
-        tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
         residual = problem.residual(tau)
-        status = Status.SUBOPTIMAL if demand_met(problem, residual) else Status.INFEASIBLE
-        return Outcome(tau, status, info, residual)
+        if demand_met(problem, residual):
+            return Outcome(tau, Status.SUBOPTIMAL, info, residual)
+    except np.linalg.LinAlgError:
+        pass
+    tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
+    residual = problem.residual(tau)
+    status = Status.SUBOPTIMAL if demand_met(problem, residual) else Status.INFEASIBLE
+    return Outcome(tau, status, info, residual)

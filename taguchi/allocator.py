@@ -17,11 +17,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from allocation.base import Allocator, Outcome, demand_met
+from allocation.base import Allocator, Outcome
 from allocation.problem import AllocationProblem
-from allocation.result import Status
 from allocation.settings import w_fixed
-from allocation.wpi import validate_weights, weighted_pseudoinverse, weighted_pseudoinverse_lstsq
+from allocation.wpi import pseudoinverse_outcome, validate_weights, weighted_pseudoinverse
 
 from .arrays import basic_factors, smallest_array_for
 from .search import SearchPlan, Trace
@@ -307,7 +306,7 @@ class TaguchiAllocator(Allocator):
                 "applied_weights": weights, "applied": applied, "y": y,
                 "deadline_hit": trace.iterations < self.iterations,
                 "array": plan.search.array_name, "objective": self.objective}
-        return self._finish(problem, tau, weights, info)
+        return pseudoinverse_outcome(problem, weights, info, tau)
 
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:
@@ -319,10 +318,8 @@ class TaguchiAllocator(Allocator):
             raise ValueError(f"the last determined weights have {weights.size} entries, "
                              f"problem has {problem.n} actuators")
         d = plan.start_d if self._last_d is None else self._last_d
-        try:
-            tau = weighted_pseudoinverse(problem.A, problem.b, weights)
-        except np.linalg.LinAlgError:
-            tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
+        outcome = pseudoinverse_outcome(problem, weights, {})
+        tau = outcome.tau
         info = {"solver": self.name, "iterations": 0, "weights": weights[None, :],
                 "d": d[None, :], "best_y": np.empty(0),
                 "types": np.empty((0, problem.n), dtype="<U1"),
@@ -330,16 +327,4 @@ class TaguchiAllocator(Allocator):
                 "applied": "reused", "y": self._y(problem, self._counted_vector(problem), tau),
                 "deadline_hit": False, "array": plan.search.array_name,
                 "objective": self.objective}
-        return self._finish(problem, tau, weights, info)
-
-    @staticmethod
-    def _finish(problem: AllocationProblem, tau: np.ndarray, weights: np.ndarray,
-                info: dict) -> Outcome:
-        # As `wpi`: an ill-conditioned A can leave the closed form off the demand; the
-        # least-squares form then says whether the demand is reachable at all.
-        residual = problem.residual(tau)
-        if demand_met(problem, residual):
-            return Outcome(tau, Status.SUBOPTIMAL, info, residual)
-        tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
-        met = demand_met(problem, problem.residual(tau))
-        return Outcome(tau, Status.SUBOPTIMAL if met else Status.INFEASIBLE, info)
+        return outcome._replace(info=info)
