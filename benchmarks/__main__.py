@@ -4,4 +4,6 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+# The guard matters: worker processes (forkserver) re-import the main module.
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,7 +1,9 @@
-"""Shared pieces of the benchmark reports: statistics, aligned tables, JSON output."""
+"""Shared pieces of the benchmark reports: statistics, aligned tables, JSON and CSV output."""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import platform
 import sys
@@ -12,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 PACKAGES = ("uvms-allocation", "numpy", "scipy", "qpsolvers", "daqp", "osqp", "clarabel",
-            "casadi", "proxsuite", "quadprog", "piqp", "highspy")
+            "casadi", "proxsuite", "quadprog", "piqp", "highspy", "matplotlib", "tqdm",
+            "dask", "distributed")
 
 
 def package_versions() -> dict[str, str]:
@@ -54,8 +57,35 @@ def _cell(item: object) -> str:
     return str(item)
 
 
+def change_table(label: str, values: dict[str, dict[str, float]], baseline: str) -> str:
+    """A table of quantities (rows) per allocator (columns), with each allocator's change
+    against ``baseline``: absolute and in percent (the layout of the paper's Tables 7-10).
+
+    Parameters
+    ----------
+    label : str
+        Header of the first column (the quantities).
+    values : dict
+        Allocator name -> quantity name -> value; every allocator has the same quantities.
+    baseline : str
+        The allocator the changes are measured against (a key of ``values``).
+    """
+    others = [name for name in values if name != baseline]
+    headers = [label, baseline, *(f"{name}{suffix}" for name in others
+                                  for suffix in ("", " change", " change %"))]
+    rows = []
+    for quantity, base in values[baseline].items():
+        row: list[object] = [quantity, base]
+        for name in others:
+            value = values[name][quantity]
+            change = 100.0 * (value / base - 1.0) if base else float("nan")
+            row += [value, value - base, change]
+        rows.append(row)
+    return format_table(headers, rows)
+
+
 def check_writable(path: str | None) -> None:
-    """Raise ValueError, before any work, if ``path`` cannot be written."""
+    """Raise ValueError, before any work, if the file ``path`` cannot be written."""
     if path is None:
         return
     target = Path(path)
@@ -64,17 +94,111 @@ def check_writable(path: str | None) -> None:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise ValueError(f"output directory {parent} does not exist")
+    existed = target.exists()
     try:
         with open(target, "a"):
             pass
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
+    if not existed:
+        target.unlink()  # leave no empty file behind if the run fails later
 
 
-def write_json(path: str, payload: dict) -> None:
-    """Write ``payload`` with the package versions and the command line to ``path``."""
-    document = {"command": sys.argv, "versions": package_versions(), **payload}
-    Path(path).write_text(json.dumps(document, indent=2, default=_jsonable) + "\n")
+def check_directory(path: str | None) -> None:
+    """Create the directory ``path`` (and its parents); ValueError if that or writing in it
+    fails, before any work."""
+    if path is None:
+        return
+    target = Path(path)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        probe = target / ".uvms-bench-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"cannot write in directory {path}: {exc.strerror}") from None
+
+
+def document(payload: dict, config: dict) -> dict:
+    """What the output files hold: the command line, package versions, the configuration
+    (every option, seeds included) and the results."""
+    return {"command": sys.argv, "versions": package_versions(), "config": config, **payload}
+
+
+def write_json(path: str, payload: dict, config: dict) -> None:
+    """Write ``payload`` with the configuration and package versions (:func:`document`)."""
+    Path(path).write_text(json.dumps(_strict(document(payload, config)), indent=2,
+                                     default=_jsonable, allow_nan=False) + "\n")
+
+
+def table_rows(payload: dict, section: str = "") -> list[dict]:
+    """The result tables of a report, flattened to one row per entry.
+
+    A table is a dict whose values are all dicts (``allocators``, ``modes``): each of
+    its entries becomes a row with ``section``, ``name`` and its values flattened to
+    dotted column names (``status_counts.optimal``, ``summary.max_abs_tau.W1``);
+    lists become ``;``-separated cells. Nested reports (the default scenario's
+    ``valve`` and ``snapshots``) are searched too.
+    """
+    rows = []
+    for key, value in payload.items():
+        if not isinstance(value, dict) or key in ("config", "versions"):
+            continue
+        where = f"{section}.{key}" if section else key
+        if value and all(isinstance(item, dict) for item in value.values()):
+            rows += [{"section": where, "name": name, **_flatten(entry)}
+                     for name, entry in value.items()]
+        else:
+            rows += table_rows(value, where)
+    return rows
+
+
+def write_csv(path: str, payload: dict, config: dict) -> None:
+    """Write :func:`table_rows` of ``payload`` as CSV, preceded by ``#`` comment lines
+    holding the configuration and package versions as JSON (``pandas.read_csv(path,
+    comment="#")`` reads the table)."""
+    rows = table_rows(payload)
+    columns = list(dict.fromkeys(column for row in rows for column in row))
+    buffer = io.StringIO()
+    meta = document({}, config)
+    for key in ("command", "versions", "config"):
+        buffer.write(f"# {key}: {json.dumps(meta[key], default=_jsonable)}\n")
+    writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    Path(path).write_text(buffer.getvalue())
+
+
+def _flatten(entry: dict, prefix: str = "") -> dict:
+    flat: dict = {}
+    for key, value in entry.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "."))
+        elif isinstance(value, list | tuple | np.ndarray):
+            if any(isinstance(item, dict) for item in value):
+                continue  # nested records (a sweep's runs) have no single cell; see the JSON
+            flat[name] = ";".join(str(_jsonable_scalar(item)) for item in value)
+        else:
+            flat[name] = _jsonable_scalar(value)
+    return flat
+
+
+def _strict(value):
+    """``value`` with NaN and infinities as None (null), which strict JSON readers accept."""
+    if isinstance(value, dict):
+        return {key: _strict(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _strict(value.tolist())
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value
+
+
+def _jsonable_scalar(value):
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _jsonable(value):

@@ -17,31 +17,27 @@ from time import perf_counter
 import daqp
 import numpy as np
 
-from allocation import Status, available_allocators, make_allocator, w_fixed
+from allocation import Status, w_fixed
 from allocation.qp import tie_break_cost
 
+from .options import allocator_names, make_named_allocator, positive_int
 from .problems import uvms_like_problems
-from .report import check_writable, format_table, percentile, write_json
+from .report import format_table, percentile
+from .snapshots_bench import is_exact
 
-EXACT_PREFIXES = ("qp", "nlp:")
 DAQP_BASELINE = "daqp direct (baseline)"
 NUMPY_BASELINE = "numpy closed form (baseline)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uvms-bench solvers``."""
-    parser.add_argument("--count", type=int, default=200, help="problems (default 200)")
+    parser.add_argument("--count", type=positive_int, default=200,
+                        help="problems (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
-    parser.add_argument("--repeat", type=int, default=5,
+    parser.add_argument("--repeat", type=positive_int, default=5,
                         help="timed calls per problem and allocator (default 5)")
     parser.add_argument("--allocators", default=None,
                         help="comma-separated names (default: every available one)")
-    parser.add_argument("--json", dest="json_path", default=None, help="write results here")
-
-
-def is_exact(name: str) -> bool:
-    """Whether ``name`` claims the exact optimum (``qp``, ``qp:*``, ``nlp:*``)."""
-    return name == "qp" or name.startswith(("qp:", "nlp:"))
 
 
 def _daqp_direct(problem, cost: np.ndarray) -> np.ndarray:
@@ -54,31 +50,17 @@ def _daqp_direct(problem, cost: np.ndarray) -> np.ndarray:
                       np.concatenate((problem.lower, problem.b)), sense)[0]
 
 
-def _numpy_closed_form(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def numpy_closed_form(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
     inverse = 1.0 / weights
     return inverse * (A.T @ np.linalg.solve((A * inverse) @ A.T, b))
 
 
-def parse_names(text: str | None) -> list[str]:
-    """Allocator names from a comma-separated option; ValueError for unknown ones."""
-    available = available_allocators()
-    if text is None:
-        return available
-    names = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = [name for name in names if name not in available]
-    if unknown or not names:
-        raise ValueError(f"unknown allocator(s) {', '.join(unknown) or '(none given)'}; "
-                         f"available: {', '.join(available)}")
-    return names
-
-
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark, print its table and return the JSON-able results."""
-    if args.count < 1 or args.repeat < 1:
-        raise ValueError("--count and --repeat must be >= 1")
-    check_writable(args.json_path)
-    names = parse_names(args.allocators)
-    allocators = {name: make_allocator(name) for name in names}
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    names = allocator_names(args.allocators)
+    allocators = {name: make_named_allocator(name) for name in names}
     problems = uvms_like_problems(args.count, args.seed)
     weights = w_fixed()
     times = {name: [] for name in [*names, DAQP_BASELINE, NUMPY_BASELINE]}
@@ -96,7 +78,7 @@ def run(args: argparse.Namespace) -> dict:
             _daqp_direct(problem, cost)
             times[DAQP_BASELINE].append(perf_counter() - start)
             start = perf_counter()
-            _numpy_closed_form(A, b, weights)
+            numpy_closed_form(A, b, weights)
             times[NUMPY_BASELINE].append(perf_counter() - start)
 
     best = []
@@ -140,6 +122,4 @@ def run(args: argparse.Namespace) -> dict:
                         "residual max", "bound viol max"], rows))
     for label, ratio in ratios.items():
         print(f"{label}: {ratio:.2f}x (median time ratio, same run)")
-    if args.json_path:
-        write_json(args.json_path, {"benchmark": "solvers", **report})
     return report

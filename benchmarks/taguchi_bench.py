@@ -5,10 +5,15 @@ and for ``W_fixed`` alone (``wpi``): microseconds per determination (one
 ``allocate``: the rounds plus applying the weights), the relative gap of its ``y``
 (sum of squared joint torques) to the exact optimum of the same objective from
 ``qp`` (without bounds, as the paper's objective ignores them, and with bounds), and
-the share of results that break a bound. In the same run, interleaved, a plain
-Python loop of the determination's 216 single weighted-pseudoinverse calls, against
-the batched determination. Last, how far the weights of each variable moved, to
-tell which reading of the paper's "8 iterations" its reported extremes support.
+the share of results that break a bound. In the same run, interleaved, the loop of
+the determination's 216 single weighted-pseudoinverse calls in two forms, against the
+batched determination: the plain numpy closed form ``W^-1 A^T (A W^-1 A^T)^-1 b`` with
+``numpy.linalg.solve`` per call (DESIGN section 6's baseline: about 7.5 us a call,
+1.7 ms a determination; target >= 8x), and the library's own fastest single call,
+:func:`allocation.wpi.weighted_pseudoinverse` on one weight vector (LAPACK ``dposv``).
+The loops time only their 216 calls; the batched side a whole ``allocate``. Last, how
+far the weights of each variable moved, to tell which reading of the paper's
+"8 iterations" its reported extremes support.
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from allocation.base import within_bounds
 from allocation.wpi import weighted_pseudoinverse
 from taguchi import TaguchiAllocator
 
+from .options import positive_int
 from .problems import uvms_like_problems
-from .report import check_writable, format_table, percentile, write_json
+from .report import format_table, percentile
+from .solvers_bench import numpy_closed_form
 
 TINY = 1e-12
 MODES = {
@@ -35,17 +42,21 @@ MODES = {
     "taguchi limit_aware+best": {"objective": "limit_aware", "return_best": True},
 }
 FIXED = "wpi (W_fixed)"
-LOOP = "loop of 216 single calls"
+LOOP_NUMPY = "loop: 216 numpy closed forms"
+LOOP_LIBRARY = "loop: 216 library single calls"
+LOOPS = (LOOP_NUMPY, LOOP_LIBRARY)
+LOOP_TARGET = 8.0
+"""Target of the plain loop's median time over the determination's."""
 PAPER_EXTREMES = {"w_z min": 0.781, "joint max": 19477.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uvms-bench taguchi``."""
-    parser.add_argument("--count", type=int, default=200, help="problems (default 200)")
+    parser.add_argument("--count", type=positive_int, default=200,
+                        help="problems (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
-    parser.add_argument("--repeat", type=int, default=20,
+    parser.add_argument("--repeat", type=positive_int, default=20,
                         help="timed determinations per problem and mode (default 20)")
-    parser.add_argument("--json", dest="json_path", default=None, help="write results here")
 
 
 def _experiment_weights(allocator: TaguchiAllocator, info: dict) -> np.ndarray:
@@ -56,7 +67,12 @@ def _experiment_weights(allocator: TaguchiAllocator, info: dict) -> np.ndarray:
             * (1.0 + info["d"][:rounds, None, :] * signs)).reshape(-1, signs.shape[1])
 
 
-def _loop(A: np.ndarray, b: np.ndarray, experiments: np.ndarray) -> None:
+def _loop_numpy(A: np.ndarray, b: np.ndarray, experiments: np.ndarray) -> None:
+    for weights in experiments:
+        numpy_closed_form(A, b, weights)
+
+
+def _loop_library(A: np.ndarray, b: np.ndarray, experiments: np.ndarray) -> None:
     for weights in experiments:
         weighted_pseudoinverse(A, b, weights)
 
@@ -89,9 +105,8 @@ def _extremes(traces: np.ndarray, types: np.ndarray) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark, print its tables and return the JSON-able results."""
-    if args.count < 1 or args.repeat < 1:
-        raise ValueError("--count and --repeat must be >= 1")
-    check_writable(args.json_path)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
     problems = uvms_like_problems(args.count, args.seed)
     exact = make_allocator("qp")
     free_optimum, bounded_optimum, bounded_ok = [], [], []
@@ -106,7 +121,8 @@ def run(args: argparse.Namespace) -> dict:
 
     allocators = {name: make_allocator("taguchi", **options) for name, options in MODES.items()}
     allocators[FIXED] = make_allocator("wpi")
-    names = [*allocators, LOOP]
+    names = [*allocators, *LOOPS]
+    loops = {LOOP_NUMPY: _loop_numpy, LOOP_LIBRARY: _loop_library}
     times: dict[str, list[float]] = {name: [] for name in names}
     results: dict[str, list] = {name: [] for name in allocators}
     paper = allocators["taguchi (paper)"]
@@ -121,9 +137,10 @@ def run(args: argparse.Namespace) -> dict:
                     results[name].append(allocation)
             if experiments is None:
                 experiments = _experiment_weights(paper, results["taguchi (paper)"][-1].info)
-            start = perf_counter()
-            _loop(A, b, experiments)
-            times[LOOP].append(perf_counter() - start)
+            for name, loop in loops.items():
+                start = perf_counter()
+                loop(A, b, experiments)
+                times[name].append(perf_counter() - start)
 
     rows, report = [], {"count": args.count, "seed": args.seed, "repeat": args.repeat,
                         "reachable": len(reachable), "modes": {}}
@@ -152,9 +169,11 @@ def run(args: argparse.Namespace) -> dict:
                          "gap_bounded_median", "gap_bounded_p95", "gap_bounded_max",
                          "bounds_broken_share"))])
     batched = report["modes"]["taguchi (paper)"]["time_median_us"]
-    report["loop_over_batched"] = report["modes"][LOOP]["time_median_us"] / batched
-    report["loop_over_batched_min"] = (report["modes"][LOOP]["time_min_us"]
-                                       / report["modes"]["taguchi (paper)"]["time_min_us"])
+    batched_min = report["modes"]["taguchi (paper)"]["time_min_us"]
+    report["loop_over_batched"] = {
+        name: {"median": report["modes"][name]["time_median_us"] / batched,
+               "min": report["modes"][name]["time_min_us"] / batched_min} for name in LOOPS}
+    report["loop_target"] = LOOP_TARGET
     report["fixed_us"] = report["modes"][FIXED]["time_median_us"]
     paper_results = results["taguchi (paper)"]
     report["extremes"] = _extremes(np.array([r.info["weights"] for r in paper_results]),
@@ -165,9 +184,13 @@ def run(args: argparse.Namespace) -> dict:
           "qp optimum of the same y without bounds ('free') and with them ('bounded')")
     print(format_table(["mode", "median us", "p99 us", "min us", "free med", "free p95", "free max",
                         "bnd med", "bnd p95", "bnd max", "breaks bounds"], rows))
-    print(f"loop / batched: {report['loop_over_batched']:.2f}x median, "
-          f"{report['loop_over_batched_min']:.2f}x min (same run; the loop times only its "
-          "216 pseudoinverse calls, the batched side a whole allocate)")
+    for name, ratio in report["loop_over_batched"].items():
+        print(f"{name} / batched determination: {ratio['median']:.2f}x median, "
+              f"{ratio['min']:.2f}x min (same run; the loop times only its 216 calls, the "
+              "batched side a whole allocate)")
+    plain = report["loop_over_batched"][LOOP_NUMPY]["median"]
+    print(f"target: plain numpy loop >= {LOOP_TARGET:g}x slower than the determination: "
+          f"{plain:.2f}x ({'met' if plain >= LOOP_TARGET else 'MISSED'})")
     extremes = report["extremes"]
     print(f"extremes over {args.count} paper-mode determinations ({extremes['rounds']} rounds): "
           f"joint max final {extremes['final_max']:.1f} (bound {extremes['joint_bound_k']:.1f}), "
@@ -180,6 +203,5 @@ def run(args: argparse.Namespace) -> dict:
           f"S {extremes['share_all_S_some_variable']:.3f}; "
           f"same way then M in the last round: L {extremes['share_L_then_M_some_variable']:.3f}, "
           f"S {extremes['share_S_then_M_some_variable']:.3f}")
-    if args.json_path:
-        write_json(args.json_path, {"benchmark": "taguchi", "w_fixed": w_fixed(), **report})
+    report["w_fixed"] = w_fixed()
     return report

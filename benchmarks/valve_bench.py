@@ -1,106 +1,248 @@
-"""The closed-loop valve turn (DESIGN section 4) per allocator: accuracy, torques, run time.
+"""``uvms-bench valve``: the paper's closed-loop valve turn, one run per allocator.
 
-Each allocator runs the whole turn on the same seeded plant; the table gives the run's
-summary (valve error, the paper's objective, maximum torques and thrust) and its wall
-time. Targets here: a 60 s run under 10 s with ``fixed`` and under 30 s with ``taguchi``.
+Every allocator turns the valve on the same seeded plant (per scenario and seed of
+the sweep). The tables are the analogues of the paper's Tables 7-11: the valve-angle
+error (largest over the run, and final) and its change against ``fixed``; the largest
+torque of each joint and its change; the largest thrust (``Fx``, ``Fy``, ``Mz`` and
+per thruster) and its change; the range of the weights. With ``--plots DIR``, PNG
+figures like the paper's Figs. 11-15. Wall-time targets of a 60 s run: under 10 s
+with ``fixed`` and under 30 s with ``taguchi``.
 """
 
 from __future__ import annotations
 
 import argparse
-from time import perf_counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
-from models import ACTUATOR_NAMES, load_params, simulate
+import numpy as np
 
-from .report import check_writable, format_table, package_versions, write_json
+from .options import (
+    FIXED,
+    add_sweep_arguments,
+    allocator_names,
+    check_params,
+    positive_float,
+    scenario_names,
+    scenario_overrides,
+    seed_list,
+    settings,
+)
+from .report import change_table, format_table
+from .sweep import run_tasks
 
-DEFAULT_ALLOCATORS = "fixed,taguchi,qp"
 TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
 """Wall-time targets of a 60 s run (s)."""
+JOINTS = ("W1", "W2", "W3", "C1", "C2", "C3")
+VEHICLE = ("Fx", "Fy", "Mz")
+WEIGHT_NAMES = ("w_x", "w_y", "w_z", "w_phi", "w_theta", "w_psi",
+                "w_W1", "w_W2", "w_W3", "w_C1", "w_C2", "w_C3")
+
+
+@dataclass(frozen=True)
+class ValveTask:
+    """One closed-loop run."""
+
+    scenario: str
+    seed: int
+    allocator: str
+    overrides: dict[str, Any]
+    params: str | None
+    duration: float
+    search_period: float | None
+    plot_every: int
+
+
+def valve_task(task: ValveTask) -> dict[str, Any]:
+    """Run one valve turn (a sweep task).
+
+    Returns
+    -------
+    dict
+        ``summary`` (:func:`models.summarize`'s, plus the run's ``wall_time_s``),
+        ``weights_min`` / ``weights_max`` (per weight, or None), ``max_abs_thruster_N``
+        (per thruster) and ``series``: every ``plot_every``-th sample of ``time``,
+        ``valve_error_deg``, ``tau`` (12 columns), ``weights`` (or None).
+    """
+    from models import load_params, simulate
+
+    params = load_params(task.params, task.overrides)
+    result = simulate(task.allocator, duration=task.duration, seed=task.seed, params=params,
+                      search_period=task.search_period)
+    keep = slice(None, None, task.plot_every)
+    weights = result.weights
+    has_weights = weights is not None and np.isfinite(weights).all()
+    return {
+        "summary": dict(result.summary),
+        "weights_min": weights.min(axis=0).tolist() if has_weights else None,
+        "weights_max": weights.max(axis=0).tolist() if has_weights else None,
+        "max_abs_thruster_N": np.abs(result.thruster_commands[:, :4]).max(axis=0).tolist(),
+        "series": {"time": result.time[keep], "valve_error_deg": result.valve_error_deg[keep],
+                   "tau": result.tau[keep],
+                   "weights": weights[keep] if has_weights else None},
+    }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``uvms-bench valve``."""
-    parser.add_argument("--allocators", default=DEFAULT_ALLOCATORS,
-                        help=f"comma-separated allocator names (default {DEFAULT_ALLOCATORS}; "
-                             "'fixed' is wpi with W_fixed)")
-    parser.add_argument("--duration", type=float, default=60.0, help="run length, s (default 60)")
-    parser.add_argument("--seed", type=int, default=0, help="plant error seed (default 0)")
-    parser.add_argument("--search-period", type=float, default=None,
-                        help="seconds between searches (default: the parameter file's, 0.05)")
-    parser.add_argument("--params", default=None, help="parameter file (default: shipped)")
-    parser.add_argument("--json", dest="json_path", default=None, help="write results here")
+    """The options of ``uvms-bench valve``."""
+    v = settings()["valve"]
+    parser.add_argument("--allocators", default=None,
+                        help=f"comma-separated allocator names (default "
+                             f"{','.join(v['allocators'])}; 'fixed' is wpi with W_fixed, the "
+                             "baseline of the change columns; nlp:ipopt takes about 2 ms a "
+                             "step, 2 minutes for 60 s)")
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma-separated plant scenarios (default "
+                             f"{','.join(v['scenarios'])}; see benchmarks/data/bench.toml)")
+    parser.add_argument("--seeds", type=seed_list, default=v["seeds"],
+                        help=f"comma-separated plant error seeds (default "
+                             f"{','.join(map(str, v['seeds']))})")
+    parser.add_argument("--duration", type=positive_float, default=v["duration_s"],
+                        help=f"run length, s (default {v['duration_s']:g}; at least the "
+                             "turn, 24.5 s with the shipped parameters)")
+    parser.add_argument("--search-period", type=positive_float, default=None,
+                        help="seconds between Taguchi searches (default: the parameter "
+                             "file's, 0.05)")
+    parser.add_argument("--plots", default=None, metavar="DIR",
+                        help="write PNG figures (the paper's Figs. 11-15) to this directory")
+    add_sweep_arguments(parser)
 
 
-def run(args: argparse.Namespace) -> dict:
-    """Run every allocator, print the tables and return the JSON-able results."""
-    check_writable(args.json_path)
-    names = [name.strip() for name in args.allocators.split(",") if name.strip()]
-    if not names:
-        raise ValueError("--allocators names no allocator")
-    params = load_params(args.params)
-    step = float(params["simulation.plant_step"])
-    runs = {}
-    for name in names:
-        start = perf_counter()
-        result = simulate(name, duration=args.duration, seed=args.seed, params=params,
-                          search_period=args.search_period)
-        wall = perf_counter() - start
-        summary = dict(result.summary)
-        summary["wall_time_s"] = wall
-        summary["step_us"] = 1e6 * wall / result.time.size
-        runs[name] = summary
-        print(f"  {name}: {wall:.2f} s", flush=True)
+def valve_tasks(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
+                duration: float, search_period: float | None = None, params: str | None = None,
+                overrides: Sequence[tuple[str, Any]] = ()) -> list[ValveTask]:
+    """The sweep: scenarios x seeds x allocators, in that order; checked up front."""
+    plot_every = int(settings()["valve"]["plot_every"])
+    tasks = []
+    for scenario in scenarios:
+        scenario_params = scenario_overrides(scenario, overrides)
+        check_params(params, scenario_params, duration)
+        tasks += [ValveTask(scenario, seed, name, scenario_params, params, duration,
+                            search_period, plot_every) for seed in seeds for name in names]
+    return tasks
 
-    rows = []
-    for name, s in runs.items():
-        tau = s["max_abs_tau"]
-        rows.append([name, s["wall_time_s"], s["step_us"], 1e6 * s["alloc_time_median_s"],
-                     1e6 * s["alloc_time_search_median_s"], s["final_valve_error_deg"],
-                     s["max_valve_error_deg"], s["joint_torque_sq_sum"], s["max_abs_joint_tau"],
-                     tau["Fx"], tau["Fy"], tau["Mz"], s["max_abs_thrust_N"],
-                     s["max_constraint_violation"], s["failed_allocations"]])
-    print(f"valve turn, {args.duration:g} s at a {1e3 * step:g} ms plant step, seed {args.seed}")
-    print(format_table(["allocator", "wall s", "us/step", "alloc med us", "search med us",
-                        "final err deg", "max err deg", "sum tau_j^2 dt", "max |tau_j|",
-                        "max|Fx|", "max|Fy|", "max|Mz|", "max thrust N", "closure",
-                        "failed"], rows))
-    print("max |tau| per actuator (N, N m)")
-    print(format_table(["actuator", *runs],
-                       [[actuator, *(runs[name]["max_abs_tau"][actuator] for name in runs)]
-                        for actuator in ACTUATOR_NAMES]))
-    if "fixed" in runs:
-        base = runs["fixed"]
-        for name, s in runs.items():
-            if name == "fixed":
-                continue
-            changes = ", ".join(
-                f"{a} {100 * (s['max_abs_tau'][a] / base['max_abs_tau'][a] - 1):+.0f}%"
-                for a in ACTUATOR_NAMES if base["max_abs_tau"][a] > 0)
-            print(f"{name} against fixed, max |tau|: {changes}; final |valve error| "
-                  f"{abs(s['final_valve_error_deg']):.3f} vs "
-                  f"{abs(base['final_valve_error_deg']):.3f} deg")
+
+def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict[str, Any]:
+    """The JSON-able report and the series of the first scenario and seed.
+
+    Returns
+    -------
+    report : dict
+        ``allocators``: name -> ``summary`` (of the first scenario and seed, the paper's
+        run), ``weights_min``, ``weights_max``, ``max_abs_thruster_N``, and ``runs``:
+        every run's scenario, seed and summary. ``targets``: the wall-time targets.
+    series : dict
+        Allocator name -> time series of the first scenario and seed (for the plots).
+    """
+    first = (tasks[0].scenario, tasks[0].seed)
+    allocators: dict[str, Any] = {}
+    series: dict[str, Any] = {}
+    for task, result in zip(tasks, results, strict=True):
+        entry = allocators.setdefault(task.allocator, {"runs": []})
+        entry["runs"].append({"scenario": task.scenario, "seed": task.seed,
+                              "summary": result["summary"]})
+        if (task.scenario, task.seed) == first:
+            entry.update(summary=result["summary"], weights_min=result["weights_min"],
+                         weights_max=result["weights_max"],
+                         max_abs_thruster_N=result["max_abs_thruster_N"])
+            series[task.allocator] = result["series"]
     targets = {}
     for name, limit in TARGETS_S.items():
-        if name in runs:
+        # The targets are for a 60 s run; a much shorter one is dominated by start-up.
+        if name in allocators and allocators[name]["summary"]["duration_s"] >= 30.0:
             # The targets are for a 60 s run; scale a shorter or longer one to it.
-            projected = runs[name]["wall_time_s"] * 60.0 / args.duration
+            wall = allocators[name]["summary"]["wall_time_s"]
+            projected = wall * 60.0 / allocators[name]["summary"]["duration_s"]
             targets[name] = {"target_s": limit, "projected_60s_s": projected,
                              "met": projected < limit}
-            print(f"target {name}: 60 s run under {limit:g} s: {projected:.2f} s "
-                  f"({'met' if projected < limit else 'MISSED'})")
-    report = {"benchmark": "valve", "duration_s": args.duration, "seed": args.seed,
-              "plant_step_s": step, "runs": runs, "targets": targets}
-    if args.json_path:
-        write_json(args.json_path, {**report, "versions": package_versions()})
+    return {"scenario": first[0], "seed": first[1], "allocators": allocators,
+            "targets": targets}, series
+
+
+def print_valve(report: dict[str, Any]) -> None:
+    """The paper's Tables 7-11, the run times, and the sweep when there is one."""
+    runs = {name: entry["summary"] for name, entry in report["allocators"].items()}
+    baseline = FIXED if FIXED in runs else next(iter(runs))
+    some = next(iter(runs.values()))
+    print(f"valve turn, scenario {report['scenario']}, seed {report['seed']}, "
+          f"{some['duration_s']:g} s; changes against {baseline}")
+    print("\nvalve-angle error, deg (paper's Tables 7-8)")
+    print(change_table("", {name: {"max |error|": s["max_valve_error_deg"],
+                                   "final |error|": abs(s["final_valve_error_deg"]),
+                                   "rms error": s["rms_valve_error_deg"]}
+                            for name, s in runs.items()}, baseline))
+    print("\nmaximum joint torque, N m (paper's Table 9)")
+    print(change_table("joint", {name: {j: s["max_abs_tau"][j] for j in JOINTS}
+                                 for name, s in runs.items()}, baseline))
+    print("\nmaximum thrust, N and N m (paper's Table 10)")
+    thrust = {name: {**{a: s["max_abs_tau"][a] for a in VEHICLE},
+                     **{f"thruster {i + 1}": f for i, f in
+                        enumerate(report["allocators"][name]["max_abs_thruster_N"])}}
+              for name, s in runs.items()}
+    print(change_table("", thrust, baseline))
+    weighted = {name: e for name, e in report["allocators"].items() if e["weights_min"]}
+    if weighted:
+        print("\nweights, min .. max over the run (paper's Table 11)")
+        print(format_table(["weight", *(f"{name} {end}" for name in weighted
+                                        for end in ("min", "max"))],
+                           [[w, *(e[end][i] for e in weighted.values()
+                                  for end in ("weights_min", "weights_max"))]
+                            for i, w in enumerate(WEIGHT_NAMES)]))
+    print("\nrun")
+    print(format_table(["allocator", "wall s", "alloc med us", "search med us",
+                        "sum tau_j^2 dt", "closure", "failed"],
+                       [[name, s["wall_time_s"], 1e6 * s["alloc_time_median_s"],
+                         1e6 * s["alloc_time_search_median_s"], s["joint_torque_sq_sum"],
+                         s["max_constraint_violation"], s["failed_allocations"]]
+                        for name, s in runs.items()]))
+    for name, target in report["targets"].items():
+        print(f"target {name}: 60 s run under {target['target_s']:g} s: "
+              f"{target['projected_60s_s']:.2f} s ({'met' if target['met'] else 'MISSED'}; "
+              "measured with the sweep's other runs in parallel)")
+    if any(len(entry["runs"]) > 1 for entry in report["allocators"].values()):
+        print("\nsweep, every scenario and seed")
+        print(format_table(["allocator", "scenario", "seed", "max err deg", "final err deg",
+                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "failed"],
+                           [[name, run["scenario"], run["seed"],
+                             run["summary"]["max_valve_error_deg"],
+                             run["summary"]["final_valve_error_deg"],
+                             run["summary"]["max_abs_joint_tau"],
+                             run["summary"]["joint_torque_sq_sum"],
+                             run["summary"]["max_abs_thrust_N"],
+                             run["summary"]["failed_allocations"]]
+                            for name, entry in report["allocators"].items()
+                            for run in entry["runs"]]))
+
+
+def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
+              duration: float, search_period: float | None = None, params: str | None = None,
+              overrides: Sequence[tuple[str, Any]] = (), plots: str | None = None,
+              workers: int | None = None, scheduler: str | None = None,
+              progress: bool = True) -> dict[str, Any]:
+    """Run the sweep, write the figures, return the report (see :func:`summarize_valve`)."""
+    tasks = valve_tasks(names, scenarios, seeds, duration=duration,
+                        search_period=search_period, params=params, overrides=overrides)
+    results = run_tasks(valve_task, tasks, workers=workers, scheduler=scheduler,
+                        description="valve runs", progress=progress)
+    report, series = summarize_valve(tasks, results)
+    if plots is not None:
+        from .plots import valve_figures
+
+        report["plots"] = valve_figures(series, report, plots)
     return report
 
 
-def main() -> None:  # pragma: no cover - manual use: python -m benchmarks.valve_bench
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    run(parser.parse_args())
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """``uvms-bench valve``: print the tables, return the JSON-able results."""
+    v = settings()["valve"]
+    names = allocator_names(args.allocators, default=v["allocators"])
+    scenarios = scenario_names(args.scenarios, v["scenarios"])
+    report = run_valve(names, scenarios, args.seeds, duration=args.duration,
+                       search_period=args.search_period, params=args.params,
+                       overrides=args.overrides, plots=args.plots, workers=args.workers,
+                       scheduler=args.scheduler, progress=args.progress)
+    print_valve(report)
+    for path in report.get("plots", []):
+        print(f"wrote {path}")
+    return report

@@ -1,0 +1,167 @@
+"""Options shared by the subcommands: validated types, allocator and scenario lists,
+sweep options, and the parameter set of a scenario.
+
+The defaults come from ``data/bench.toml`` (:func:`settings`). Every check raises
+``ValueError`` (or ``argparse.ArgumentTypeError`` inside argparse) with one line that
+names the option, so that the command line can print it and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from functools import cache
+from importlib import resources
+from typing import Any
+
+from allocation import Allocator, available_allocators, make_allocator
+
+from .sweep import default_workers
+
+FIXED = "fixed"
+"""The paper's baseline allocator: ``wpi`` with ``W_fixed`` (as in :mod:`models`)."""
+
+
+@cache
+def settings() -> dict[str, Any]:
+    """The parsed ``benchmarks/data/bench.toml``."""
+    return tomllib.loads(resources.files("benchmarks").joinpath("data/bench.toml").read_text())
+
+
+def make_named_allocator(name: str, **options: Any) -> Allocator:
+    """``make_allocator(name)``, with ``fixed`` meaning ``wpi`` and its ``W_fixed``."""
+    return make_allocator("wpi" if name == FIXED else name, **options)
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def seed_list(text: str) -> list[int]:
+    """argparse type: comma-separated non-negative integer seeds, e.g. ``0,1,2``."""
+    try:
+        seeds = [int(item) for item in text.split(",") if item.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") \
+            from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"expected seeds >= 0, got {text!r}")
+    return seeds
+
+
+def override(text: str) -> tuple[str, Any]:
+    """argparse type: ``KEY=VALUE`` with a dotted parameter key and a TOML value."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        parsed = tomllib.loads(f"value = {value.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        raise argparse.ArgumentTypeError(f"{key}: {value!r} is not a TOML value "
+                                         "(a number, true/false or [a, b])") from None
+    return key.strip(), parsed
+
+
+def split_names(text: str | Sequence[str] | None) -> list[str]:
+    """Names from a comma-separated option (or a list), stripped, empty ones dropped."""
+    if text is None:
+        return []
+    items = text.split(",") if isinstance(text, str) else list(text)
+    return [item.strip() for item in items if item.strip()]
+
+
+def allocator_names(text: str | Sequence[str] | None, *, default: Sequence[str] | None = None,
+                    skip: str | Sequence[str] | None = None,
+                    option: str = "--allocators") -> list[str]:
+    """Validated allocator names: registry names plus ``fixed``.
+
+    ``default`` (None: every available allocator) when ``text`` is None; names in
+    ``skip`` are removed afterwards.
+
+    Raises
+    ------
+    ValueError
+        Unknown names (the message lists the available ones), or nothing left.
+    """
+    known = [FIXED, *available_allocators()]
+    names = split_names(text) if text is not None else list(default or available_allocators())
+    skipped = split_names(skip)
+    unknown = [name for name in [*names, *skipped] if name not in known]
+    if unknown:
+        raise ValueError(f"{option}: unknown allocator(s) {', '.join(unknown)}; "
+                         f"available: {', '.join(known)}")
+    names = [name for name in dict.fromkeys(names) if name not in skipped]
+    if not names:
+        raise ValueError(f"{option}: no allocator left to run")
+    return names
+
+
+def scenario_names(text: str | None, default: Sequence[str]) -> list[str]:
+    """Validated scenario names of ``data/bench.toml``'s ``[scenarios]``."""
+    known = settings()["scenarios"]
+    names = split_names(text) if text is not None else list(default)
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise ValueError(f"--scenarios: unknown scenario(s) {', '.join(unknown)}; "
+                         f"available: {', '.join(known)}")
+    if not names:
+        raise ValueError("--scenarios: no scenario given")
+    return list(dict.fromkeys(names))
+
+
+def scenario_overrides(name: str, extra: Sequence[tuple[str, Any]] = ()) -> dict[str, Any]:
+    """The dotted parameter overrides of scenario ``name``, then ``extra`` (``--set``)."""
+    return {**settings()["scenarios"][name], **dict(extra)}
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--scheduler``, ``--no-progress``, ``--params`` and ``--set``."""
+    parser.add_argument("--workers", type=positive_int, default=default_workers(),
+                        help="worker processes of the sweep (default: the CPU count, "
+                             f"{default_workers()} here; 1 runs in this process)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run the sweep on this Dask distributed scheduler instead "
+                             "(tcp://host:8786; needs the 'dask' extra)")
+    parser.add_argument("--no-progress", dest="progress", action="store_false",
+                        help="no progress bar on stderr")
+    parser.add_argument("--params", default=None, metavar="TOML",
+                        help="UVMS parameter file (default: the shipped models/data/uvms.toml)")
+    parser.add_argument("--set", dest="overrides", type=override, action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="override a parameter of every scenario, e.g. "
+                             "--set plant.current.enabled=false (repeatable)")
+
+
+def check_params(params: str | None, overrides: Mapping[str, Any],
+                 duration: float | None = None) -> None:
+    """Load the parameter set and check the run length once, up front, so that a bad
+    file, key or ``--duration`` fails before any work rather than inside a worker."""
+    from models import load_params
+
+    p = load_params(params, overrides)
+    if duration is not None:
+        motion = (p["trajectory.turn_deg"] / p["trajectory.speed_deg_per_s"]
+                  + p["trajectory.ramp_time"])
+        if duration < motion:
+            raise ValueError(f"--duration {duration:g} s is shorter than the valve turn "
+                             f"({motion:g} s with these parameters)")

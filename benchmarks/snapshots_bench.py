@@ -1,0 +1,296 @@
+"""``uvms-bench snapshots``: every allocator on the real problems of the valve turn.
+
+The problems are the ones the controller hands its allocator: a closed-loop ``fixed``
+run per scenario (plant variants of ``data/bench.toml``: valve rust, water current)
+and seed records the allocation problems of seeded, randomly chosen control steps.
+Every allocator then solves every recorded problem, timed over ``--repeat`` calls.
+
+Per allocator: the relative gap ``(f - f*) / max(f*, floor)`` of its objective
+``f = sum_j tau_j^2`` to the exact optimum ``f*`` of the same problem from ``qp``
+(median, p95, max; over the problems ``qp`` solves to optimality; a negative gap
+means the allocator broke a bound to get below the bounded optimum), the largest
+residual ``|A tau - b|`` and bound violation, the counts per status, the time per
+call (median, p99) and the share of calls over the control-period budget (one
+determination for searching allocators such as ``taguchi``, one allocation for the
+others). Wall-clock times depend on the machine and its load; everything else is a
+function of the seeds alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from allocation import Allocation, AllocationProblem, Allocator, Status, make_allocator
+
+from .options import (
+    add_sweep_arguments,
+    allocator_names,
+    check_params,
+    make_named_allocator,
+    positive_float,
+    positive_int,
+    scenario_names,
+    scenario_overrides,
+    seed_list,
+    settings,
+)
+from .report import format_table, percentile
+from .sweep import run_tasks
+
+REFERENCE = "qp"
+"""The exact allocator whose optimum every gap is measured against."""
+
+
+def is_exact(name: str) -> bool:
+    """Whether ``name`` claims the exact optimum (``qp``, ``qp:*``, ``nlp:*``)."""
+    return name == "qp" or name.startswith(("qp:", "nlp:"))
+
+
+@dataclass(frozen=True)
+class SnapshotTask:
+    """One closed-loop recording run and the evaluation of its problems."""
+
+    scenario: str
+    seed: int
+    overrides: dict[str, Any]
+    params: str | None
+    duration: float
+    count: int
+    repeat: int
+    allocators: tuple[str, ...]
+
+
+class _Recorder(Allocator):
+    """Wraps the run's allocator and keeps a copy of the problems of chosen steps.
+
+    The controller calls ``allocate`` or ``reallocate`` exactly once per control step,
+    so the call count is the step index.
+    """
+
+    def __init__(self, inner: Allocator, steps: Sequence[int]) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.steps = set(int(step) for step in steps)
+        self.calls = 0
+        self.problems: list[AllocationProblem] = []
+
+    def _record(self, problem: AllocationProblem) -> None:
+        if self.calls in self.steps:
+            self.problems.append(AllocationProblem(
+                np.array(problem.A), np.array(problem.b), np.array(problem.cost),
+                np.array(problem.lower), np.array(problem.upper), problem.names))
+        self.calls += 1
+
+    def allocate(self, problem: AllocationProblem, warm_start=None) -> Allocation:
+        self._record(problem)
+        return self.inner.allocate(problem, warm_start)
+
+    def reallocate(self, problem: AllocationProblem, warm_start=None) -> Allocation:
+        self._record(problem)
+        return self.inner.reallocate(problem, warm_start)
+
+    def _solve(self, problem, warm_start):  # pragma: no cover - allocate is overridden
+        raise NotImplementedError
+
+
+def task_seed(task: SnapshotTask) -> int:
+    """The sampling seed of a task: its seed and scenario, stable across machines."""
+    return int(np.random.SeedSequence([task.seed, zlib.crc32(task.scenario.encode())])
+               .generate_state(1)[0])
+
+
+def record_problems(task: SnapshotTask) -> tuple[list[AllocationProblem], list[float]]:
+    """Run the closed loop with ``fixed`` and return the sampled problems and their times."""
+    from models import load_params, simulate
+
+    params = load_params(task.params, task.overrides)
+    dt = float(params["simulation.plant_step"])
+    steps_total = round(task.duration / dt) + 1
+    rng = np.random.default_rng(task_seed(task))
+    steps = np.sort(rng.choice(steps_total, size=min(task.count, steps_total), replace=False))
+    recorder = _Recorder(make_allocator("wpi"), steps)
+    result = simulate(recorder, duration=task.duration, seed=task.seed, params=params)
+    return recorder.problems, result.time[steps].tolist()
+
+
+def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
+    """Record a task's problems and solve them with every allocator (a sweep task).
+
+    Returns
+    -------
+    dict
+        ``times`` (s into the run), ``reference`` (objective and status of ``qp``), and
+        per allocator lists over the problems: ``objective``, ``residual``,
+        ``bound_violation``, ``status``, ``time_s`` (``repeat`` per problem).
+    """
+    problems, times = record_problems(task)
+    reference = make_allocator(REFERENCE)
+    # nlp:* gets no thruster model here (unlike in the closed loop): every allocator
+    # solves the same generalized problem, so that its objective compares with qp's.
+    allocators = {name: make_named_allocator(name) for name in task.allocators}
+    out: dict[str, Any] = {"times": times, "reference": {"objective": [], "status": []},
+                           "allocators": {name: {"objective": [], "residual": [],
+                                                 "bound_violation": [], "status": [],
+                                                 "time_s": []} for name in allocators}}
+    for problem in problems:
+        exact = reference.allocate(problem)
+        out["reference"]["objective"].append(exact.objective)
+        out["reference"]["status"].append(exact.status.value)
+        for repetition in range(task.repeat):
+            # Interleaved, so that a change of machine load hits every allocator alike.
+            for name, allocator in allocators.items():
+                allocation = allocator.allocate(problem)
+                entry = out["allocators"][name]
+                entry["time_s"].append(allocation.solve_time)
+                if repetition == 0:
+                    entry["objective"].append(allocation.objective)
+                    entry["residual"].append(allocation.residual)
+                    entry["bound_violation"].append(allocation.bound_violation)
+                    entry["status"].append(allocation.status.value)
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``uvms-bench snapshots``."""
+    s, budget = settings()["snapshots"], settings()["budget"]
+    parser.add_argument("--allocators", default=None,
+                        help="comma-separated names (default: every available allocator; "
+                             "'fixed' is wpi with W_fixed)")
+    parser.add_argument("--skip", default=None, metavar="NAMES",
+                        help="comma-separated allocators to leave out, e.g. the slow "
+                             "nlp:ipopt,qp:clarabel")
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma-separated plant scenarios (default "
+                             f"{','.join(s['scenarios'])}; see benchmarks/data/bench.toml)")
+    parser.add_argument("--seeds", type=seed_list, default=s["seeds"],
+                        help=f"comma-separated plant and sampling seeds (default "
+                             f"{','.join(map(str, s['seeds']))})")
+    parser.add_argument("--count", type=positive_int, default=s["count"],
+                        help=f"problems sampled per scenario and seed (default {s['count']})")
+    parser.add_argument("--repeat", type=positive_int, default=s["repeat"],
+                        help=f"timed calls per problem and allocator (default {s['repeat']})")
+    parser.add_argument("--duration", type=positive_float, default=s["duration_s"],
+                        help=f"length of each recording run, s (default {s['duration_s']:g})")
+    parser.add_argument("--budget-ms", type=positive_float, default=1e3 * budget["allocation_s"],
+                        help="budget of one allocation, ms (default "
+                             f"{1e3 * budget['allocation_s']:g})")
+    parser.add_argument("--search-budget-ms", type=positive_float,
+                        default=1e3 * budget["search_s"],
+                        help="budget of one determination of a searching allocator "
+                             f"({', '.join(budget['searching'])}), ms "
+                             f"(default {1e3 * budget['search_s']:g})")
+    add_sweep_arguments(parser)
+
+
+def snapshot_tasks(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
+                   count: int, repeat: int, duration: float, params: str | None,
+                   overrides: Sequence[tuple[str, Any]]) -> list[SnapshotTask]:
+    """The sweep: one task per scenario and seed, in that order; checked up front."""
+    tasks = []
+    for scenario in scenarios:
+        scenario_params = scenario_overrides(scenario, overrides)
+        check_params(params, scenario_params, duration)
+        tasks += [SnapshotTask(scenario, seed, scenario_params, params, duration, count,
+                               repeat, tuple(names)) for seed in seeds]
+    return tasks
+
+
+def summarize_snapshots(tasks: Sequence[SnapshotTask], results: Sequence[dict], *,
+                        budget_s: float, search_budget_s: float,
+                        gap_floor: float) -> dict[str, Any]:
+    """Pool the tasks' problems and compute every allocator's figures.
+
+    Returns
+    -------
+    dict
+        ``problems``, ``reference_optimal`` (how many ``qp`` solved to optimality), and
+        ``allocators``: name -> ``gap_median``, ``gap_p95``, ``gap_max``, ``gap_min``,
+        ``residual_max``, ``bound_violation_max``, ``status_counts``,
+        ``time_median_s``, ``time_p99_s``, ``budget_s``, ``over_budget_share``, ``exact``.
+    """
+    reference = np.concatenate([r["reference"]["objective"] for r in results])
+    optimal = np.concatenate([np.array(r["reference"]["status"]) == Status.OPTIMAL.value
+                              for r in results])
+    searching = settings()["budget"]["searching"]
+    allocators = {}
+    for name in tasks[0].allocators:
+        pooled = {key: np.concatenate([r["allocators"][name][key] for r in results])
+                  for key in ("objective", "residual", "bound_violation", "status", "time_s")}
+        gaps = ((pooled["objective"] - reference) / np.maximum(reference, gap_floor))[optimal]
+        statuses = pooled["status"].tolist()
+        budget = search_budget_s if name in searching else budget_s
+        times = pooled["time_s"]
+        allocators[name] = {
+            "exact": is_exact(name),
+            "gap_median": percentile(gaps, 50), "gap_p95": percentile(gaps, 95),
+            "gap_max": float(gaps.max()) if gaps.size else float("nan"),
+            "gap_min": float(gaps.min()) if gaps.size else float("nan"),
+            "residual_max": float(pooled["residual"].max()),
+            "bound_violation_max": float(pooled["bound_violation"].max()),
+            "status_counts": {status.value: statuses.count(status.value) for status in Status
+                              if statuses.count(status.value)},
+            "time_median_s": float(np.median(times)), "time_p99_s": percentile(times, 99),
+            "budget_s": budget, "over_budget_share": float(np.mean(times > budget)),
+        }
+    return {"problems": int(reference.size), "reference": REFERENCE,
+            "reference_optimal": int(optimal.sum()), "gap_floor": gap_floor,
+            "allocators": allocators}
+
+
+def print_snapshots(report: dict[str, Any], header: str) -> None:
+    """The snapshots table."""
+    print(header)
+    rows = []
+    for name, e in report["allocators"].items():
+        counts = e["status_counts"]
+        rows.append([name, e["gap_median"], e["gap_p95"], e["gap_max"], e["residual_max"],
+                     e["bound_violation_max"], counts.get("optimal", 0),
+                     counts.get("suboptimal", 0), counts.get("infeasible", 0),
+                     counts.get("failed", 0), 1e6 * e["time_median_s"], 1e6 * e["time_p99_s"],
+                     1e3 * e["budget_s"], 100.0 * e["over_budget_share"]])
+    print(format_table(["allocator", "gap med", "gap p95", "gap max", "residual max",
+                        "bound viol max", "optimal", "subopt", "infeas", "failed",
+                        "median us", "p99 us", "budget ms", "over budget %"], rows))
+
+
+def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
+                  count: int, repeat: int, duration: float, params: str | None = None,
+                  overrides: Sequence[tuple[str, Any]] = (), budget_s: float,
+                  search_budget_s: float, workers: int | None = None,
+                  scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Record, solve and summarise (see :func:`summarize_snapshots`)."""
+    tasks = snapshot_tasks(names, scenarios, seeds, count=count, repeat=repeat,
+                           duration=duration, params=params, overrides=overrides)
+    results = run_tasks(snapshot_task, tasks, workers=workers, scheduler=scheduler,
+                        description="snapshots", progress=progress)
+    return summarize_snapshots(tasks, results, budget_s=budget_s,
+                               search_budget_s=search_budget_s,
+                               gap_floor=settings()["snapshots"]["gap_floor"])
+
+
+def snapshots_header(report: dict[str, Any], scenarios: Sequence[str],
+                     seeds: Sequence[int]) -> str:
+    """The line above the table: where the problems came from."""
+    return (f"{report['problems']} allocation problems from closed-loop 'fixed' valve turns "
+            f"(scenarios {', '.join(scenarios)}; seeds {', '.join(map(str, seeds))}); "
+            f"gap (f - f*)/f* to the {report['reference']} optimum, "
+            f"{report['reference_optimal']} problems with one")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """``uvms-bench snapshots``: print the table, return the JSON-able results."""
+    names = allocator_names(args.allocators, skip=args.skip)
+    scenarios = scenario_names(args.scenarios, settings()["snapshots"]["scenarios"])
+    report = run_snapshots(names, scenarios, args.seeds, count=args.count, repeat=args.repeat,
+                           duration=args.duration, params=args.params, overrides=args.overrides,
+                           budget_s=1e-3 * args.budget_ms,
+                           search_budget_s=1e-3 * args.search_budget_ms, workers=args.workers,
+                           scheduler=args.scheduler, progress=args.progress)
+    print_snapshots(report, snapshots_header(report, scenarios, args.seeds))
+    return report

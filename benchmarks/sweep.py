@@ -1,0 +1,122 @@
+"""Run a sweep's independent tasks in parallel: worker processes, or a Dask cluster.
+
+A task is a picklable argument of a module-level function; every task carries its own
+seed, so a task's result depends only on the task, never on which worker ran it or
+when. Results come back in task order, hence identical whichever way they ran (wall
+clock timings aside).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+# Modules a forkserver worker imports once, before forking each worker, so that workers
+# start warm instead of importing numpy, scipy and CasADi each.
+_PRELOAD = ["numpy", "scipy.optimize", "allocation", "models", "taguchi"]
+
+
+def default_workers() -> int:
+    """The default ``--workers``: the number of CPUs."""
+    return os.cpu_count() or 1
+
+
+def run_tasks(function: Callable[[T], R], tasks: Sequence[T], *, workers: int | None = None,
+              scheduler: str | None = None, description: str = "tasks",
+              progress: bool = True) -> list[R]:
+    """``[function(task) for task in tasks]``, in parallel, in task order.
+
+    Parameters
+    ----------
+    function : callable
+        A module-level function (it is pickled by reference).
+    tasks : sequence
+        Picklable arguments, one call each.
+    workers : int, optional
+        Worker processes (default :func:`default_workers`); 1 runs in this process.
+        Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a Dask distributed scheduler (``tcp://host:8786``); the tasks then
+        run on its cluster. Needs the ``dask`` extra.
+    description : str
+        Label of the progress bar (tqdm, on stderr).
+    progress : bool
+        Show the progress bar.
+
+    Raises
+    ------
+    ValueError
+        ``workers < 1``, dask not installed, or the scheduler cannot be reached.
+    """
+    workers = default_workers() if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    bar = tqdm(total=len(tasks), desc=description, disable=not progress, leave=False,
+               unit="task", dynamic_ncols=True)
+    try:
+        if scheduler is not None:
+            return _run_dask(function, tasks, scheduler, bar)
+        if workers == 1 or len(tasks) <= 1:
+            results = []
+            for task in tasks:
+                results.append(function(task))
+                bar.update()
+            return results
+        return _run_processes(function, tasks, min(workers, len(tasks)), bar)
+    finally:
+        bar.close()
+
+
+def _run_processes(function: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
+                   bar: tqdm) -> list[Any]:
+    # forkserver, not fork: the parent may hold threads (tqdm's monitor, a Dask client)
+    # that a plain fork would copy in an undefined state.
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(_PRELOAD)
+    results: list[Any] = [None] * len(tasks)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(function, task): index for index, task in enumerate(tasks)}
+        for future in as_completed(futures):
+            results[futures[future]] = future.result()
+            bar.update()
+    return results
+
+
+def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], scheduler: str,
+              bar: tqdm) -> list[Any]:
+    try:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
+    except ImportError:
+        raise ValueError("--scheduler needs dask.distributed: "
+                         "pip install 'uvms-allocation[dask]'") from None
+    try:
+        client = Client(scheduler, timeout="10s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise ValueError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        # pure=False: equal tasks are still separate calls (no result sharing by key).
+        futures = client.map(function, list(tasks), pure=False)
+        index = {future.key: position for position, future in enumerate(futures)}
+        results: list[Any] = [None] * len(tasks)
+        for future in dask_completed(futures):
+            results[index[future.key]] = future.result()
+            bar.update()
+        return results
+    finally:
+        client.close()
+
+
+def call(pair: tuple[Callable[[Any], Any], Any]) -> Any:
+    """``function(task)`` of a ``(function, task)`` pair: runs tasks of several kinds in
+    one sweep (one pool keeps both cores busy to the end)."""
+    function, task = pair
+    return function(task)
