@@ -3,7 +3,7 @@
 Without a subcommand it runs the paper's scenario end to end (``uvms-bench paper``):
 the 60 s valve turn with fixed, taguchi and qp (tables like the paper's Tables 7-11,
 figures like its Figs. 11-15 in out/) and a short snapshots table of every allocator's
-gap to the optimum and time per call; about a minute on two cores.
+gap to the optimum and time per call; about 30 s on two cores.
 
 Subcommands are modules with ``add_arguments(parser)`` and ``run(args) -> dict``; this
 module adds ``--json`` and ``--csv`` to every one and writes the returned dict with the
@@ -73,7 +73,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     argv = _with_default_command(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a bad option (already reported in one line)
+        return exc.code if isinstance(exc.code, int) else 2
     prefix = f"uvms-bench {args.command}: error:"
     try:
         check_writable(args.json_path)

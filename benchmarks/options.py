@@ -153,15 +153,20 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_params(params: str | None, overrides: Mapping[str, Any],
-                 duration: float | None = None) -> None:
+                 duration: float | None = None) -> float:
     """Load the parameter set and check the run length once, up front, so that a bad
-    file, key or ``--duration`` fails before any work rather than inside a worker."""
+    file, key or ``--duration`` fails before any work rather than inside a worker.
+
+    Returns
+    -------
+    float
+        The valve turn's length with these parameters (s), ramps included.
+    """
     from models import load_params
 
     p = load_params(params, overrides)
-    if duration is not None:
-        motion = (p["trajectory.turn_deg"] / p["trajectory.speed_deg_per_s"]
-                  + p["trajectory.ramp_time"])
-        if duration < motion:
-            raise ValueError(f"--duration {duration:g} s is shorter than the valve turn "
-                             f"({motion:g} s with these parameters)")
+    motion = p["trajectory.turn_deg"] / p["trajectory.speed_deg_per_s"] + p["trajectory.ramp_time"]
+    if duration is not None and duration < motion:
+        raise ValueError(f"--duration {duration:g} s is shorter than the valve turn "
+                         f"({motion:g} s with these parameters)")
+    return float(motion)

@@ -6,8 +6,9 @@ analogues of its Tables 7-11 and writing the figures of its Figs. 11-15 to ``out
 then a short snapshots table: every available allocator, ``nlp:ipopt`` included, on
 allocation problems recorded along the turn under several plant scenarios, with its
 gap to the optimum and its time per call. All runs share one pool of worker
-processes; about a minute on two cores. ``nlp:ipopt`` in the closed loop takes about
-2 ms a step, 2 minutes for the 60 s turn alone: run it with ``uvms-bench valve``.
+processes: about 30 s on two cores (the target: under 2 minutes). ``nlp:ipopt`` in
+the closed loop takes about 2 ms a step, 2 minutes for the 60 s turn alone: run it
+with ``uvms-bench valve``.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     valve = valve_tasks(names, ["paper"], [args.seed], duration=args.duration,
                         params=args.params, overrides=args.overrides)
     snapshots = snapshot_tasks(snapshot_names, scenarios, [args.seed], count=args.count,
-                               repeat=s["repeat"], duration=s["duration_s"],
+                               repeat=s["repeat"], duration=None,
                                params=args.params, overrides=args.overrides)
     # The valve runs are the long tasks: submitted first, they start first.
     results = run_tasks(call, [*((valve_task, t) for t in valve),

@@ -175,8 +175,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"problems sampled per scenario and seed (default {s['count']})")
     parser.add_argument("--repeat", type=positive_int, default=s["repeat"],
                         help=f"timed calls per problem and allocator (default {s['repeat']})")
-    parser.add_argument("--duration", type=positive_float, default=s["duration_s"],
-                        help=f"length of each recording run, s (default {s['duration_s']:g})")
+    parser.add_argument("--duration", type=positive_float, default=None,
+                        help=f"length of each recording run, s (default: the turn plus "
+                             f"{s['hold_s']:g} s of holds, 26 s with the shipped parameters)")
     parser.add_argument("--budget-ms", type=positive_float, default=1e3 * budget["allocation_s"],
                         help="budget of one allocation, ms (default "
                              f"{1e3 * budget['allocation_s']:g})")
@@ -189,14 +190,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def snapshot_tasks(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
-                   count: int, repeat: int, duration: float, params: str | None,
+                   count: int, repeat: int, duration: float | None, params: str | None,
                    overrides: Sequence[tuple[str, Any]]) -> list[SnapshotTask]:
-    """The sweep: one task per scenario and seed, in that order; checked up front."""
+    """The sweep: one task per scenario and seed, in that order; checked up front.
+
+    ``duration`` None: the turn plus ``hold_s`` of ``data/bench.toml``.
+    """
     tasks = []
     for scenario in scenarios:
         scenario_params = scenario_overrides(scenario, overrides)
-        check_params(params, scenario_params, duration)
-        tasks += [SnapshotTask(scenario, seed, scenario_params, params, duration, count,
+        turn = check_params(params, scenario_params, duration)
+        length = turn + settings()["snapshots"]["hold_s"] if duration is None else duration
+        tasks += [SnapshotTask(scenario, seed, scenario_params, params, length, count,
                                repeat, tuple(names)) for seed in seeds]
     return tasks
 
@@ -260,7 +265,8 @@ def print_snapshots(report: dict[str, Any], header: str) -> None:
 
 
 def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
-                  count: int, repeat: int, duration: float, params: str | None = None,
+                  count: int, repeat: int, duration: float | None = None,
+                  params: str | None = None,
                   overrides: Sequence[tuple[str, Any]] = (), budget_s: float,
                   search_budget_s: float, workers: int | None = None,
                   scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:

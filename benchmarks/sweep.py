@@ -107,8 +107,8 @@ def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], scheduler: s
         futures = client.map(function, list(tasks), pure=False)
         index = {future.key: position for position, future in enumerate(futures)}
         results: list[Any] = [None] * len(tasks)
-        for future in dask_completed(futures):
-            results[index[future.key]] = future.result()
+        for future, result in dask_completed(futures, with_results=True, loop=client.loop):
+            results[index[future.key]] = result
             bar.update()
         return results
     finally:
