@@ -19,11 +19,11 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from ..base import Allocator, Outcome
+from ..base import Allocator, Outcome, demand_met
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import solver_settings
-from .formulation import optimal, recover, tie_break_cost
+from .formulation import recover, tie_break_cost
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
@@ -52,9 +52,16 @@ def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
 class FastQP(Allocator):
     """The exact allocation QP by DAQP's native API (module docs).
 
-    If DAQP fails on a reachable demand even when restarted (it has been seen to
-    report a degenerate feasible problem infeasible), ``qp:clarabel`` (an interior-point
-    method) solves it, with the active-set polish: ``info["path"]`` says which.
+    One ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface DAQP
+    recommends for real-time use: set up once, then per call only ``A`` and the bounds
+    are updated (and ``H`` when the cost changes), with no heap allocation in DAQP;
+    each solve starts from the previous call's active set, which in a control loop is
+    nearly the next one. The ``warm_start`` argument is therefore not needed and is
+    ignored. If the workspace solve fails, a fresh ``daqp.solve`` and then
+    :func:`~allocation.qp.formulation.recover` follow; if DAQP still fails on a
+    reachable demand (it has been seen to report a degenerate feasible problem
+    infeasible), ``qp:clarabel`` (interior point, with the active-set polish) solves
+    it: ``info["path"]`` says which.
 
     Parameters
     ----------
@@ -66,13 +73,21 @@ class FastQP(Allocator):
 
     def __init__(self, **settings) -> None:
         self.settings = solver_settings("daqp") | settings
+        self._workspaces: dict[tuple[int, int], _Workspace] = {}
         self._rescue = None
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        tau, info = self._daqp(problem, warm_start)
-        outcome = optimal(problem, tau, info)
-        if outcome is not None:
-            return outcome
+        tau, info = self._workspace(problem).solve(problem)
+        if tau is None:
+            tau, info = self._daqp(problem, None)
+        if tau is not None:
+            # DAQP keeps inactive bounds to its primal tolerance only; projecting onto
+            # the box makes the bounds exact (a change within that tolerance), and the
+            # residual check below proves the demand still met.
+            tau = np.minimum(np.maximum(tau, problem.lower), problem.upper)
+            residual = problem.residual(tau)
+            if demand_met(problem, residual):
+                return Outcome(tau, Status.OPTIMAL, info, residual, 0.0)
         outcome = recover(problem, self._daqp, info)
         if outcome.status is not Status.FAILED:
             return outcome
@@ -84,7 +99,60 @@ class FastQP(Allocator):
         rescued.info.update(path="qp:clarabel after daqp failed", daqp=info)
         return rescued
 
+    def _workspace(self, problem: AllocationProblem) -> _Workspace:
+        key = (problem.n, problem.m)
+        workspace = self._workspaces.get(key)
+        if workspace is None:
+            workspace = self._workspaces[key] = _Workspace(self.settings)
+        return workspace
+
     def _daqp(self, problem: AllocationProblem, warm_start: np.ndarray | None):
         tau, info = solve_daqp(problem, warm_start, **self.settings)
-        info["solver"] = self.name
+        info.update(solver=self.name, path="daqp.solve")
+        return tau, info
+
+
+class _Workspace:
+    """A ``daqp.Model`` for one problem shape and the arrays it was last given.
+
+    The arrays are kept referenced until the next update, whatever DAQP does with them.
+    """
+
+    def __init__(self, settings: dict) -> None:
+        self.settings = settings
+        self.model: daqp.Model | None = None
+        self.cost: np.ndarray | None = None
+        self.arrays: tuple = ()
+
+    def solve(self, problem: AllocationProblem) -> tuple[np.ndarray | None, dict]:
+        n, m = problem.n, problem.m
+        cost = tie_break_cost(problem)
+        A = np.array(problem.A)
+        upper = np.concatenate((problem.upper, problem.b))
+        lower = np.concatenate((problem.lower, problem.b))
+        if self.model is None:
+            sense = np.zeros(n + m, dtype=np.int32)
+            sense[n:] = _EQUALITY
+            H = np.diag(2.0 * cost)
+            self.model = daqp.Model()
+            if self.settings:
+                self.model.settings = self.settings
+            status, _ = self.model.setup(H, np.zeros(n), A, upper, lower, sense)
+            self.cost, self.arrays = cost, (H, A, upper, lower, sense)
+        elif cost is self.cost or np.array_equal(cost, self.cost):
+            status = self.model.update(A=A, bupper=upper, blower=lower)
+            self.arrays = (*self.arrays[:1], A, upper, lower, *self.arrays[4:])
+        else:
+            H = np.diag(2.0 * cost)
+            status = self.model.update(H=H, A=A, bupper=upper, blower=lower)
+            self.cost, self.arrays = cost, (H, A, upper, lower, *self.arrays[4:])
+        if status < 0:
+            self.model = None  # start afresh next time
+            return None, {"solver": "qp", "path": "daqp.Model", "exitflag": int(status)}
+        tau, _, exitflag, details = self.model.solve()
+        info = {"solver": "qp", "path": "daqp.Model", "exitflag": exitflag,
+                "iterations": details["iterations"]}
+        if exitflag != 1:
+            self.model = None  # a failed solve leaves a working set not worth starting from
+            return None, info
         return tau, info
