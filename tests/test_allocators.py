@@ -295,3 +295,23 @@ def test_nlp_rejects_bad_options():
         make_allocator("nlp:ipopt", dt=-1.0)
     with pytest.raises(ValueError, match="actuator_model"):
         make_allocator("nlp:ipopt", actuator_model=object())
+
+
+def test_qp_workspace_reuse_matches_fresh_solves_across_costs_and_shapes():
+    # One `qp` allocator keeps a DAQP workspace per shape and warm-starts it; a sequence
+    # of unrelated problems (other costs, other shapes) must give what fresh solves give.
+    rng = np.random.default_rng(11)
+    reused = make_allocator("qp")
+    for index in range(30):
+        n = 12 if index % 3 else 8
+        A = rng.normal(size=(4, n))
+        tau0 = rng.normal(size=n)
+        cost = rng.uniform(0.0, 2.0, size=n) * (rng.random(n) < 0.7)
+        problem = AllocationProblem(A, A @ tau0, cost, tau0 - rng.uniform(0, 1, n),
+                                    tau0 + rng.uniform(0, 1, n))
+        fresh = make_allocator("qp").allocate(problem)
+        again = reused.allocate(problem)
+        reference = make_allocator("qp:clarabel").allocate(problem)
+        assert again.status is Status.OPTIMAL and fresh.status is Status.OPTIMAL
+        np.testing.assert_allclose(again.tau, fresh.tau, atol=1e-7)
+        assert again.objective <= reference.objective * (1 + GAP) + 1e-12
