@@ -116,8 +116,11 @@ def valve_figures(series: dict[str, dict[str, Any]], report: dict[str, Any],
                                     squeeze=False)
         for axis, (name, weights) in zip(axes[:, 0], varying.items(), strict=True):
             time = series[name]["time"]
+            # Twelve lines: tab20's distinct colours, not the default cycle's ten.
+            colours = plt.get_cmap("tab20")
             for column, label in enumerate(WEIGHT_LABELS):
-                axis.semilogy(time, weights[:, column], label=label, linewidth=0.8)
+                axis.semilogy(time, weights[:, column], label=label, linewidth=0.8,
+                              color=colours(column))
             axis.set(xlabel="time (s)", ylabel="weight", title=f"{name} weights ({title})")
             axis.legend(ncol=6, fontsize="small")
             axis.grid(alpha=0.3, which="both")

@@ -72,7 +72,7 @@ def change_table(label: str, values: dict[str, dict[str, float]], baseline: str)
     """
     others = [name for name in values if name != baseline]
     headers = [label, baseline, *(f"{name}{suffix}" for name in others
-                                  for suffix in ("", " change", " change %"))]
+                                  for suffix in ("", " diff", " %"))]
     rows = []
     for quantity, base in values[baseline].items():
         row: list[object] = [quantity, base]

@@ -59,11 +59,13 @@ def run_tasks(function: Callable[[T], R], tasks: Sequence[T], *, workers: int | 
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
+    # Connect first, so that an unreachable scheduler fails before any progress bar.
+    client = _connect(scheduler) if scheduler is not None else None
     bar = tqdm(total=len(tasks), desc=description, disable=not progress, leave=False,
                unit="task", dynamic_ncols=True)
     try:
-        if scheduler is not None:
-            return _run_dask(function, tasks, scheduler, bar)
+        if client is not None:
+            return _run_dask(function, tasks, client, bar)
         if workers == 1 or len(tasks) <= 1:
             results = []
             for task in tasks:
@@ -90,18 +92,22 @@ def _run_processes(function: Callable[[Any], Any], tasks: Sequence[Any], workers
     return results
 
 
-def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], scheduler: str,
-              bar: tqdm) -> list[Any]:
+def _connect(scheduler: str):
     try:
         from dask.distributed import Client
-        from dask.distributed import as_completed as dask_completed
     except ImportError:
         raise ValueError("--scheduler needs dask.distributed: "
                          "pip install 'uvms-allocation[dask]'") from None
     try:
-        client = Client(scheduler, timeout="10s", set_as_default=False)
+        return Client(scheduler, timeout="10s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+
+
+def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], client,
+              bar: tqdm) -> list[Any]:
+    from dask.distributed import as_completed as dask_completed
+
     try:
         # pure=False: equal tasks are still separate calls (no result sharing by key).
         futures = client.map(function, list(tasks), pure=False)
