@@ -315,3 +315,26 @@ def test_qp_workspace_reuse_matches_fresh_solves_across_costs_and_shapes():
         assert again.status is Status.OPTIMAL and fresh.status is Status.OPTIMAL
         np.testing.assert_allclose(again.tau, fresh.tau, atol=1e-7)
         assert again.objective <= reference.objective * (1 + GAP) + 1e-12
+
+
+def test_qp_after_an_unrelated_problem_still_reaches_the_optimum():
+    # Found by hypothesis: warm-started from the first problem's active set (a bound on
+    # actuator 4 active, which the second problem does not bound), DAQP 0.11 returned a
+    # point 11 times the optimal cost with exit flag 1. `qp` must not be fooled.
+    inf = np.inf
+    first = AllocationProblem(
+        [[1.1598792, -0.87806572, 0.6529442, 0.08847822, 0.22293222, -0.14735072]],
+        [-6.45146865], [0.7039059, 0.45208563, 2.21389539, 1.33123055, 0.0, 1.52050364],
+        [-2.48823983, 0.43995265, -5.86077367, -2.553901, -2.71234193, 0.46643478],
+        [-0.56250147, 1.05435057, -1.22819185, -0.05172491, -1.33500268, 1.25213564])
+    second = AllocationProblem(
+        [[1.05311575, 1.7764913, -2.55329184, -0.13796506, 1.01371941, 1.35214183]],
+        [10.63829456], [2.07176122, 0.45661989, 0.0, 0.0, 0.12579784, 2.93842593],
+        [-0.10772122, 0.32031926, -2.11470441, -2.40042767, -inf, 0.33322465],
+        [0.01965288, 5.27202235, -0.93893486, -0.70223874, inf, 0.768202])
+    allocator = make_allocator("qp")
+    allocator.allocate(first)
+    result = allocator.allocate(second)
+    reference = make_allocator("qp:clarabel").allocate(second)
+    assert result.objective == pytest.approx(reference.objective, rel=1e-6)
+    assert kkt_violation(second, result.tau)["dual_sign"] <= 1e-6

@@ -54,10 +54,10 @@ class FastQP(Allocator):
 
     One ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface DAQP
     recommends for real-time use: set up once, then per call only ``A`` and the bounds
-    are updated (and ``H`` when the cost changes), with no heap allocation in DAQP;
-    each solve starts from the previous call's active set, which in a control loop is
-    nearly the next one. The ``warm_start`` argument is therefore not needed and is
-    ignored. If the workspace solve fails, a fresh ``daqp.solve`` and then
+    are updated (and ``H`` when the cost changes), with no heap allocation in DAQP.
+    Each solve starts cold: warm-started from the previous call's active set, DAQP 0.11
+    has returned non-optimal points flagged optimal (see ``tests``), so ``warm_start``
+    is ignored too. If the workspace solve fails, a fresh ``daqp.solve`` and then
     :func:`~allocation.qp.formulation.recover` follow; if DAQP still fails on a
     reachable demand (it has been seen to report a degenerate feasible problem
     infeasible), ``qp:clarabel`` (interior point, with the active-set polish) solves
@@ -122,6 +122,7 @@ class _Workspace:
         self.settings = settings
         self.model: daqp.Model | None = None
         self.cost: np.ndarray | None = None
+        self.cost_bytes = b""  # comparing bytes is several times cheaper than array_equal
         self.arrays: tuple = ()
 
     def solve(self, problem: AllocationProblem) -> tuple[np.ndarray | None, dict]:
@@ -138,14 +139,21 @@ class _Workspace:
             if self.settings:
                 self.model.settings = self.settings
             status, _ = self.model.setup(H, np.zeros(n), A, upper, lower, sense)
-            self.cost, self.arrays = cost, (H, A, upper, lower, sense)
-        elif cost is self.cost or np.array_equal(cost, self.cost):
-            status = self.model.update(A=A, bupper=upper, blower=lower)
-            self.arrays = (*self.arrays[:1], A, upper, lower, *self.arrays[4:])
+            self.cost, self.cost_bytes = cost, cost.tobytes()
+            self.arrays = (H, A, upper, lower, sense)
         else:
-            H = np.diag(2.0 * cost)
-            status = self.model.update(H=H, A=A, bupper=upper, blower=lower)
-            self.cost, self.arrays = cost, (H, A, upper, lower, *self.arrays[4:])
+            # A fresh sense array: cold start. Warm-started from the previous active set,
+            # DAQP 0.11 has returned non-optimal points with exit flag 1 (a bound of the
+            # previous problem active where the new one has none).
+            sense = self.arrays[4].copy()
+            if cost is self.cost or cost.tobytes() == self.cost_bytes:
+                status = self.model.update(A=A, bupper=upper, blower=lower, sense=sense)
+                self.arrays = (self.arrays[0], A, upper, lower, self.arrays[4], sense)
+            else:
+                H = np.diag(2.0 * cost)
+                status = self.model.update(H=H, A=A, bupper=upper, blower=lower, sense=sense)
+                self.cost, self.cost_bytes = cost, cost.tobytes()
+                self.arrays = (H, A, upper, lower, self.arrays[4], sense)
         if status < 0:
             self.model = None  # start afresh next time
             return None, {"solver": "qp", "path": "daqp.Model", "exitflag": int(status)}
