@@ -188,21 +188,18 @@ class SearchPlan:
         n = self.n
         signs, indicator = self.signs, self.indicator
         step_sign, d_factor = self.step_sign, self.d_factor
-        weights = np.empty((iterations + 1, n))
-        widths = np.empty((iterations + 1, n))
-        choices = np.empty((iterations, n), dtype=np.intp)
-        level_means = np.empty((iterations, 3 * n))
-        best_y = np.empty(iterations)
-        w = weights[0] = w0
-        d = widths[0] = d0
+        # Python lists, stacked once at the end: an append costs a tenth of a numpy
+        # row assignment, and the loop body is a few dozen small numpy calls.
+        weights, widths, choices, level_means, best_y = [w0], [d0], [], [], []
+        w, d = w0, d0
         best = math.inf
         best_weights = best_tau = None
         penalised = penalty > 0.0
-        done = iterations
         batch = PseudoinverseBatch(A, b)  # the columns' outer products, once per determination
-        for it in range(iterations):
+        for _ in range(iterations):
             # w + (w d) s rather than w (1 + d s): one (runs, n) operation fewer.
-            experiments = w + (w * d) * signs
+            step = w * d
+            experiments = w + step * signs
             tau = batch(experiments)
             y = np.square(tau).dot(counted)
             if penalised:
@@ -210,21 +207,23 @@ class SearchPlan:
                 np.maximum(excess, 0.0, out=excess)
                 y += penalty * np.einsum("ij,ij->i", excess, excess)
             j = y.argmin()
-            best_y[it] = y[j]
-            if y[j] < best:
-                best, best_weights, best_tau = y[j], experiments[j], tau[j]
+            y_best = y[j]
+            best_y.append(y_best)
+            if y_best < best:
+                best, best_weights, best_tau = y_best, experiments[j], tau[j]
             means = np.square(y).dot(indicator)
-            level_means[it] = means
+            level_means.append(means)
             choice = means.reshape(3, n).argmin(axis=0)
-            choices[it] = choice
-            w = weights[it + 1] = w + (w * d) * step_sign[choice]
-            d = widths[it + 1] = d * d_factor[choice]
+            choices.append(choice)
+            w = w + step * step_sign[choice]
+            d = d * d_factor[choice]
+            weights.append(w)
+            widths.append(d)
             if deadline is not None and perf_counter() - start > deadline:
-                done = it + 1
                 break
-        if done < iterations:
-            weights, widths = weights[:done + 1], widths[:done + 1]
-            choices, level_means, best_y = choices[:done], level_means[:done], best_y[:done]
+        done = len(choices)
+        weights, widths = np.array(weights), np.array(widths)
+        choices, level_means, best_y = np.array(choices), np.array(level_means), np.array(best_y)
         # S/N of every level, floored against y = 0, back to symbol order [I, O, D].
         means = np.maximum(level_means / self.runs_per_level, _TINY).reshape(done, 3, n)
         sn = -10.0 * np.log10(means)[:, np.argsort(_CHOICE_SYMBOL)].transpose(0, 2, 1)
