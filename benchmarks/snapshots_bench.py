@@ -19,8 +19,11 @@ function of the seeds alone.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,6 +102,25 @@ class _Recorder(Allocator):
         raise NotImplementedError
 
 
+@contextmanager
+def _native_stdout_silenced() -> Iterator[None]:
+    """Point file descriptor 1 at /dev/null for a while (native libraries bypass
+    ``sys.stdout``)."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no usable descriptor 1: nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def task_seed(task: SnapshotTask) -> int:
     """The sampling seed of a task: its seed and scenario, stable across machines."""
     return int(np.random.SeedSequence([task.seed, zlib.crc32(task.scenario.encode())])
@@ -138,6 +160,12 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
                            "allocators": {name: {"objective": [], "residual": [],
                                                  "bound_violation": [], "status": [],
                                                  "time_s": []} for name in allocators}}
+    if problems:
+        # One untimed call each first: first calls build solvers (IPOPT's NLP) and print
+        # banners from native code (HiGHS, on stdout, once per process).
+        with _native_stdout_silenced():
+            for allocator in [reference, *allocators.values()]:
+                allocator.allocate(problems[0])
     for problem in problems:
         exact = reference.allocate(problem)
         out["reference"]["objective"].append(exact.objective)
