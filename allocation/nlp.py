@@ -25,7 +25,7 @@ import numpy as np
 from .actuators import ActuatorModel
 from .base import Allocator, Outcome
 from .problem import AllocationProblem
-from .qp.formulation import is_solution, optimal, polish, recover, tie_break_cost
+from .qp.formulation import is_solution, optimal, polish, recover, row_reduced, tie_break_cost
 from .result import Status
 from .settings import solver_settings
 
@@ -132,7 +132,11 @@ class NlpAllocator(Allocator):
             return self._run(self._built_for(target), target,
                              warm_start if start is None else start, "least_cost")
 
-        tau, info = solve(problem)
+        # Dependent equality rows leave IPOPT a rank-deficient constraint Jacobian, from
+        # which it has reported non-optimal points as optimal: solve an equivalent
+        # full-row-rank problem (when b is consistent; otherwise recovery sorts it out).
+        reduced = row_reduced(problem)
+        tau, info = solve(problem if reduced is None else reduced)
         outcome = optimal(problem, tau, info)
         if outcome is not None:
             return self._done(outcome)

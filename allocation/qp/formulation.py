@@ -89,13 +89,14 @@ def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict) -> O
 
 
 def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float = 1e-6,
-           rounds: int = 8) -> np.ndarray | None:
+           rounds: int | None = None) -> np.ndarray | None:
     """The active-set polish of an approximate optimum ``tau`` (module docs), or None.
 
     Bounds within ``active_tol * max(1, |bound|)`` of ``tau`` start as active; each
     round solves the equality-constrained QP on the free components, then fixes the
-    free components that left their bounds and frees the fixed ones whose multiplier
-    has the wrong sign (a primal-dual active-set step), for at most ``rounds`` rounds.
+    free component that left its bounds the most or, if none did, frees the fixed one
+    whose multiplier has the most wrong sign; at most ``rounds`` rounds (default
+    ``2 n``). It returns only a point that meets the KKT conditions.
     """
     if tau is None or tau.shape != (problem.n,) or not np.isfinite(tau).all():
         return None
@@ -104,7 +105,7 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
         at_lower = tau <= lower + active_tol * np.maximum(1.0, np.abs(lower))
         at_upper = (tau >= upper - active_tol * np.maximum(1.0, np.abs(upper))) & ~at_lower
     cost = tie_break_cost(problem)
-    for _ in range(rounds):
+    for _ in range(2 * problem.n if rounds is None else rounds):
         fixed = at_lower | at_upper
         free = ~fixed
         polished = np.where(at_lower, lower, np.where(at_upper, upper, tau))
@@ -119,12 +120,21 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
         # Stationarity: gradient + mu_upper - mu_lower = 0 with mu >= 0.
         gradient = 2.0 * cost * polished + problem.A.T @ multipliers
         slack = 1e-9 * max(1.0, float(np.abs(gradient).max()))
-        release = (at_upper & (gradient > slack)) | (at_lower & (gradient < -slack))
-        below, above = free & (polished < lower), free & (polished > upper)
-        if not (release.any() or below.any() or above.any()):
+        if np.abs(gradient[free]).max(initial=0.0) > slack:
+            return None  # too few free components to balance the gradient: not a KKT point
+        # One change per round, the largest first (as an active-set method): fixing
+        # every violated component at once can fix one that the optimum leaves free.
+        wrong_sign = np.where(at_upper, gradient, 0.0) - np.where(at_lower, gradient, 0.0)
+        excess = np.where(free, np.maximum(polished - upper, lower - polished), 0.0)
+        if excess.max() > 0.0:
+            worst = int(excess.argmax())
+            at_lower[worst], at_upper[worst] = polished[worst] < lower[worst], \
+                polished[worst] > upper[worst]
+        elif wrong_sign.max() > slack:
+            worst = int(wrong_sign.argmax())
+            at_lower[worst] = at_upper[worst] = False
+        else:
             return polished if is_solution(problem, polished) else None
-        at_lower = (at_lower & ~release) | below
-        at_upper = (at_upper & ~release) | above
     return None
 
 
@@ -179,8 +189,11 @@ def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve, start: np.n
 
 
 def solve_exact(problem: AllocationProblem, solve: FeasibleSolve) -> Outcome:
-    """Solve directly (``solve(problem, None)``), and :func:`recover` if that gives no
-    solution."""
-    tau, info = solve(problem, None)
+    """Solve directly (``solve(problem, None)``, row-reduced when ``A`` is
+    rank-deficient), and :func:`recover` if that gives no solution."""
+    # Dependent equality rows trip several backends (quadprog has returned non-optimal
+    # points from them): solve the equivalent full-row-rank problem when there is one.
+    reduced = row_reduced(problem)
+    tau, info = solve(problem if reduced is None else reduced, None)
     outcome = optimal(problem, tau, info)
     return outcome if outcome is not None else recover(problem, solve, info)
