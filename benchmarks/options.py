@@ -134,6 +134,16 @@ def scenario_overrides(name: str, extra: Sequence[tuple[str, Any]] = ()) -> dict
     return {**settings()["scenarios"][name], **dict(extra)}
 
 
+def add_problem_set_arguments(parser: argparse.ArgumentParser, repeat: int, what: str) -> None:
+    """``--count``, ``--seed`` and ``--repeat`` of the benchmarks on the seeded
+    UVMS-shaped problems (``uvms-bench solvers`` and ``taguchi`` share the set)."""
+    parser.add_argument("--count", type=positive_int, default=200,
+                        help="problems (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
+    parser.add_argument("--repeat", type=positive_int, default=repeat,
+                        help=f"timed {what} per problem (default {repeat})")
+
+
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--scheduler``, ``--no-progress``, ``--params`` and ``--set``."""
     parser.add_argument("--workers", type=positive_int, default=default_workers(),

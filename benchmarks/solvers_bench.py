@@ -20,7 +20,7 @@ import numpy as np
 from allocation import Status, w_fixed
 from allocation.qp import tie_break_cost
 
-from .options import allocator_names, make_named_allocator, positive_int
+from .options import add_problem_set_arguments, allocator_names, make_named_allocator
 from .problems import uvms_like_problems
 from .report import format_table, percentile
 from .snapshots_bench import is_exact
@@ -31,11 +31,7 @@ NUMPY_BASELINE = "numpy closed form (baseline)"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uvms-bench solvers``."""
-    parser.add_argument("--count", type=positive_int, default=200,
-                        help="problems (default 200)")
-    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
-    parser.add_argument("--repeat", type=positive_int, default=5,
-                        help="timed calls per problem and allocator (default 5)")
+    add_problem_set_arguments(parser, 5, "calls per allocator")
     parser.add_argument("--allocators", default=None,
                         help="comma-separated names (default: every available one)")
 

@@ -28,7 +28,7 @@ from allocation.base import within_bounds
 from allocation.wpi import weighted_pseudoinverse
 from taguchi import TaguchiAllocator
 
-from .options import positive_int
+from .options import add_problem_set_arguments
 from .problems import uvms_like_problems
 from .report import format_table, percentile
 from .solvers_bench import numpy_closed_form
@@ -52,11 +52,7 @@ PAPER_EXTREMES = {"w_z min": 0.781, "joint max": 19477.0}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uvms-bench taguchi``."""
-    parser.add_argument("--count", type=positive_int, default=200,
-                        help="problems (default 200)")
-    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
-    parser.add_argument("--repeat", type=positive_int, default=20,
-                        help="timed determinations per problem and mode (default 20)")
+    add_problem_set_arguments(parser, 20, "determinations per mode")
 
 
 def _experiment_weights(allocator: TaguchiAllocator, info: dict) -> np.ndarray:
