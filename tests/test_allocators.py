@@ -338,3 +338,17 @@ def test_qp_after_an_unrelated_problem_still_reaches_the_optimum():
     reference = make_allocator("qp:clarabel").allocate(second)
     assert result.objective == pytest.approx(reference.objective, rel=1e-6)
     assert kkt_violation(second, result.tau)["dual_sign"] <= 1e-6
+
+
+def test_certificate_accepts_true_multipliers_and_rejects_wrong_ones():
+    from allocation.qp.qpsolvers_backend import certified
+    # min tau1^2 + tau2^2, tau1 + tau2 = 3, tau1 <= 1: optimum (1, 2), y = -4, z_box = (2, 0).
+    problem = AllocationProblem([[1.0, 1.0]], [3.0], [1.0, 1.0], [-5.0, -5.0], [1.0, 5.0])
+    tau = np.array([1.0, 2.0])
+    assert certified(problem, tau, np.array([-4.0]), np.array([2.0, 0.0]))
+    assert not certified(problem, tau, np.array([-4.0]), np.array([-2.0, 0.0]))  # stationarity
+    # The unconstrained optimum's multipliers do not prove the bounded point optimal.
+    assert not certified(problem, tau, np.array([-3.0]), np.array([0.0, 0.0]))
+    # A positive bound multiplier away from the bound breaks complementarity.
+    loose = AllocationProblem([[1.0, 1.0]], [3.0], [1.0, 1.0], [-5.0, -5.0], [2.0, 5.0])
+    assert not certified(loose, np.array([1.0, 2.0]), np.array([-4.0]), np.array([2.0, 0.0]))

@@ -3,8 +3,10 @@
     minimise    1/2 tau^T P tau,   P = 2 diag(c')      (c': tie-break cost, see formulation)
     subject to  A tau = b,  lower <= tau <= upper
 
-Every result is then polished (:func:`~allocation.qp.formulation.polish`): the
-backend identifies the active bounds, exact linear algebra finishes the job.
+A result is accepted as it is when the backend's own multipliers prove it optimal
+(:func:`certified`, checked here); otherwise it is polished
+(:func:`~allocation.qp.formulation.polish`): the backend identifies the active bounds,
+exact linear algebra finishes the job.
 
 Backend settings come from ``data/defaults.toml`` (one table per backend) and can be
 overridden by keyword options. OSQP, a first-order method, is run at
@@ -30,6 +32,28 @@ from .native import solve_daqp
 def qpsolvers_backends() -> list[str]:
     """The qpsolvers backends installed here, sorted."""
     return sorted(qpsolvers.available_solvers)
+
+
+def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray | None,
+              z_box: np.ndarray | None, tol: float = 1e-9) -> bool:
+    """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
+
+    qpsolvers' convention: ``P tau + A^T y + z_box = 0`` with ``z_box > 0`` only at an
+    upper bound and ``< 0`` only at a lower one. A few vector operations, against the
+    active-set polish's least-squares solves.
+    """
+    if tau is None or y is None or tau.shape != (problem.n,):
+        return False
+    if z_box is None or z_box.size == 0:  # no bounds were passed
+        z_box = np.zeros(problem.n)
+    gradient = 2.0 * tie_break_cost(problem) * tau
+    scale = max(1.0, float(np.abs(gradient).max()), float(np.abs(z_box).max()))
+    if np.abs(gradient + problem.A.T.dot(y) + z_box).max() > tol * scale:
+        return False
+    slack = tol * problem.bound_scale
+    wrong = ((z_box > tol * scale) & (tau < problem.upper - slack)) \
+        | ((z_box < -tol * scale) & (tau > problem.lower + slack))
+    return not wrong.any()
 
 
 class QpsolversAllocator(Allocator):
@@ -83,6 +107,8 @@ class QpsolversAllocator(Allocator):
             # with both bounds at b solves them.
             tau, details = solve_daqp(problem, warm_start, **self.settings)
             info.update(details, workaround="native daqp call (qpsolvers equality bounds)")
+        elif solution.found and certified(problem, tau, solution.y, solution.z_box):
+            info["polished"] = False  # the backend's own multipliers prove it optimal
         else:
             # Interior-point and first-order backends stop near the optimum (PIQP has
             # left stationarity errors of 2e-4 at eps 1e-10) and HiGHS flags solutions
