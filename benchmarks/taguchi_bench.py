@@ -36,6 +36,7 @@ from .solvers_bench import numpy_closed_form
 TINY = 1e-12
 MODES = {
     "taguchi (paper)": {},
+    "taguchi (paper, numpy engine)": {"engine": "numpy"},
     "taguchi return_best": {"return_best": True},
     "taguchi 7 iterations": {"iterations": 7},
     "taguchi limit_aware": {"objective": "limit_aware"},

@@ -27,6 +27,15 @@ from .search import SearchPlan, Trace
 from .settings import parameters
 
 _OBJECTIVES = ("paper", "limit_aware")
+_ENGINES = ("auto", "numpy", "numba")
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class _Plan(NamedTuple):
@@ -89,6 +98,11 @@ class TaguchiAllocator(Allocator):
     initial_weights : array_like, shape (n,), optional
         Start weights, positive and finite. Default ``W_fixed`` when ``n == 12``, else
         ones. Fixes ``n``: problems of another size then fail.
+    engine : {"auto", "numpy", "numba"}, default "auto"
+        How a determination is computed: ``"numpy"`` vectorised rounds (one batched
+        pseudoinverse per round), ``"numba"`` the compiled kernel of
+        :mod:`taguchi.kernel` (the same maths, a few times faster), ``"auto"`` numba
+        when it is installed. Both give the same traces to round-off.
     return_best : bool, default False
         Which weights a determination applies. False (the paper's): the last update's
         weights, ``info["weights"][-1]``, never themselves an experiment. True (ours):
@@ -127,7 +141,7 @@ class TaguchiAllocator(Allocator):
                  counted: Sequence[int] | str | None = None, reset: bool | str = True,
                  deadline: float | None = None, objective: str = "paper",
                  penalty: float | None = None, initial_weights=None,
-                 return_best: bool = False) -> None:
+                 return_best: bool = False, engine: str = "auto") -> None:
         self._plans: dict[int, _Plan] = {}
         self._last_weights: np.ndarray | None = None
         self._last_d: np.ndarray | None = None
@@ -163,6 +177,12 @@ class TaguchiAllocator(Allocator):
                 or not (math.isfinite(penalty) and penalty > 0):
             raise ValueError(f"penalty must be a positive finite number, got {penalty!r}")
         self.penalty = float(penalty)
+        if engine not in _ENGINES:
+            raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
+        if engine == "numba" and not _numba_available():
+            raise ValueError("engine 'numba' needs the numba package, which is not installed")
+        self.engine = engine if engine != "auto" else ("numba" if _numba_available()
+                                                      else "numpy")
         if not isinstance(return_best, bool):
             raise ValueError(f"return_best must be True or False, got {return_best!r}")
         self.return_best = return_best
@@ -272,7 +292,7 @@ class TaguchiAllocator(Allocator):
                               self._counted_vector(problem) if counted is None else counted,
                               lower=problem.lower, upper=problem.upper,
                               penalty=self.penalty if limit_aware else 0.0,
-                              deadline=self.deadline)
+                              deadline=self.deadline, engine=self.engine)
 
     def _y(self, problem: AllocationProblem, counted: np.ndarray, tau: np.ndarray) -> float:
         y = float(counted @ (tau * tau))

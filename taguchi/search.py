@@ -144,6 +144,8 @@ class SearchPlan:
         onehot = np.zeros((runs, 3, n))
         onehot[np.arange(runs)[:, None], choice_of_symbol[self.array], np.arange(n)[None, :]] = 1.0
         self.indicator = onehot.reshape(runs, 3 * n)
+        #: (runs, n) comparison position (0 = O, 1 = I, 2 = D) of every run's level.
+        self.choice_levels = np.ascontiguousarray(choice_of_symbol[self.array], dtype=np.intp)
         self.runs_per_level = runs // 3
         self.step_sign = _CHOICE_SIGN
         self.d_factor = np.array([self.s_scale, 1.0, 1.0])
@@ -151,7 +153,8 @@ class SearchPlan:
     def determine(self, A: np.ndarray, b: np.ndarray, w0: np.ndarray, d0: np.ndarray,
                   iterations: int, counted: np.ndarray, *,
                   lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                  penalty: float = 0.0, deadline: float | None = None) -> Trace:
+                  penalty: float = 0.0, deadline: float | None = None,
+                  engine: str = "numpy") -> Trace:
         """Run one determination.
 
         Parameters
@@ -174,6 +177,9 @@ class SearchPlan:
         deadline : float, optional
             Seconds after the call's start past which no further round starts; at
             least one round always runs.
+        engine : {"numpy", "numba"}
+            ``"numpy"``: the vectorised rounds below. ``"numba"``: each round one call
+            of the compiled :func:`taguchi.kernel.search_round` (the same maths).
 
         Returns
         -------
@@ -185,6 +191,11 @@ class SearchPlan:
             If ``A`` is rank deficient (singular ``A W^-1 A^T``).
         """
         start = perf_counter()
+        if engine not in ("numpy", "numba"):
+            raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
+        if engine == "numba":
+            return self._determine_compiled(A, b, w0, d0, iterations, counted, lower, upper,
+                                            penalty, deadline, start)
         n = self.n
         signs, indicator = self.signs, self.indicator
         step_sign, d_factor = self.step_sign, self.d_factor
@@ -221,14 +232,65 @@ class SearchPlan:
             widths.append(d)
             if deadline is not None and perf_counter() - start > deadline:
                 break
+        return self._trace(weights, widths, choices, level_means, best_y, best_weights,
+                           best_tau)
+
+    def _trace(self, weights, widths, choices, level_means, best_y, best_weights,
+               best_tau) -> Trace:
+        """A determination's :class:`Trace` from its per-round lists or arrays."""
+        n = self.n
         done = len(choices)
-        weights, widths = np.array(weights), np.array(widths)
-        choices, level_means, best_y = np.array(choices), np.array(level_means), np.array(best_y)
+        weights, widths = np.asarray(weights), np.asarray(widths)
+        choices, level_means = np.asarray(choices), np.asarray(level_means)
+        best_y = np.asarray(best_y)
         # S/N of every level, floored against y = 0, back to symbol order [I, O, D].
         means = np.maximum(level_means / self.runs_per_level, _TINY).reshape(done, 3, n)
         sn = -10.0 * np.log10(means)[:, np.argsort(_CHOICE_SYMBOL)].transpose(0, 2, 1)
         return Trace(weights, widths, _CHOICE_SYMBOL[choices], sn, best_y,
                      best_weights.copy(), best_tau.copy())
+
+    def _determine_compiled(self, A, b, w0, d0, iterations, counted, lower, upper, penalty,
+                            deadline, start) -> Trace:
+        from .kernel import search_round, search_rounds  # numba compiles on first use
+
+        n, runs = self.n, self.signs.shape[0]
+        A, b = np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(b, dtype=float)
+        counted = np.ascontiguousarray(counted, dtype=float)
+        if penalty > 0.0:
+            lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        else:
+            lower = upper = np.zeros(n)
+        weights, widths = np.empty((iterations + 1, n)), np.empty((iterations + 1, n))
+        weights[0], widths[0] = w0, d0
+        choices = np.empty((iterations, n), dtype=np.intp)
+        level_means, best_y = np.empty((iterations, 3, n)), np.empty(iterations)
+        best_weights, best_tau = np.empty(n), np.empty(n)
+        constants = (self.signs, self.choice_levels, counted, self.step_sign, self.d_factor,
+                     lower, upper, float(penalty))
+        done = iterations
+        if deadline is None:  # every round in one compiled call
+            ok = search_rounds(A, b, *constants, weights, widths, choices, level_means,
+                               best_y, best_weights, best_tau)
+        else:  # a call per round, so that the clock can be read between rounds
+            tau, y, best, ok = np.empty((runs, n)), np.empty(runs), math.inf, True
+            for it in range(iterations):
+                w, d = weights[it], widths[it]
+                ok = search_round(A, b, w, d, *constants, tau, y, level_means[it],
+                                  choices[it], weights[it + 1], widths[it + 1])
+                if not ok:
+                    break
+                j = int(y.argmin())
+                best_y[it] = y[j]
+                if y[j] < best:
+                    best, best_weights[:], best_tau[:] = y[j], w + w * d * self.signs[j], tau[j]
+                if perf_counter() - start > deadline:
+                    done = it + 1
+                    break
+        if not ok:
+            raise np.linalg.LinAlgError("A W^-1 A^T is not positive definite")
+        return self._trace(weights[:done + 1], widths[:done + 1], choices[:done],
+                           level_means[:done].reshape(done, -1), best_y[:done], best_weights,
+                           best_tau)
 
 
 def determine_looped(A: np.ndarray, b: np.ndarray, w0, d0, iterations: int, counted,

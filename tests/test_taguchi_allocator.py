@@ -206,3 +206,11 @@ def test_counted_index_beyond_the_problem_fails_at_allocate():
     problem = AllocationProblem(np.eye(2, 4), [1.0, 1.0], np.ones(4))
     result = TaguchiAllocator(counted=[5]).allocate(problem)
     assert result.status is Status.FAILED and "counted" in result.info["error"]
+
+
+def test_engine_option():
+    from allocation import make_allocator
+    assert make_allocator("taguchi").engine == "numba"  # numba is a dependency
+    assert make_allocator("taguchi", engine="numpy").engine == "numpy"
+    with pytest.raises(ValueError, match="engine"):
+        make_allocator("taguchi", engine="gpu")

@@ -14,6 +14,7 @@ from taguchi import SYMBOL_SIGN, SearchPlan, determine_looped, orthogonal_array
 
 JOINTS = np.r_[np.zeros(6), np.ones(6)]
 D0 = np.full(12, 0.5)
+ENGINES = pytest.mark.parametrize("engine", ["numpy", "numba"])
 
 
 def random_problem(seed: int, m: int = 4, n: int = 12):
@@ -32,21 +33,22 @@ def plan():
     return SearchPlan(12, "L27", 0.5)
 
 
-def test_matches_the_looped_reference_on_seeded_problems(plan):
+@ENGINES
+def test_matches_the_looped_reference_on_seeded_problems(plan, engine):
     for problem in uvms_like_problems(40, seed=3):
-        trace = plan.determine(problem.A, problem.b, w_fixed(), D0, 8, JOINTS)
+        trace = plan.determine(problem.A, problem.b, w_fixed(), D0, 8, JOINTS, engine=engine)
         reference = determine_looped(problem.A, problem.b, w_fixed(), D0, 8, range(6, 12))
         np.testing.assert_allclose(trace.weights, reference, rtol=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), iterations=st.integers(1, 10),
-       d0=st.floats(0.05, 0.95))
-def test_matches_the_looped_reference_on_random_problems(seed, iterations, d0):
+       d0=st.floats(0.05, 0.95), engine=st.sampled_from(["numpy", "numba"]))
+def test_matches_the_looped_reference_on_random_problems(seed, iterations, d0, engine):
     A, b = random_problem(seed)
     plan = SearchPlan(12, "L27", 0.5)
     d = np.full(12, d0)
-    trace = plan.determine(A, b, w_fixed(), d, iterations, JOINTS)
+    trace = plan.determine(A, b, w_fixed(), d, iterations, JOINTS, engine=engine)
     reference = determine_looped(A, b, w_fixed(), d, iterations, range(6, 12))
     np.testing.assert_allclose(trace.weights, reference, rtol=1e-12)
 
@@ -103,20 +105,22 @@ def test_first_round_sensitivities_by_hand(plan):
         array[y.argmin()]]))
 
 
-def test_best_experiment_is_consistent(plan):
+@ENGINES
+def test_best_experiment_is_consistent(plan, engine):
     A, b = random_problem(5)
-    trace = plan.determine(A, b, w_fixed(), D0, 8, JOINTS)
+    trace = plan.determine(A, b, w_fixed(), D0, 8, JOINTS, engine=engine)
     tau = weighted_pseudoinverse(A, b, trace.best_weights)
     np.testing.assert_allclose(trace.best_tau, tau, rtol=1e-10, atol=1e-12)
     assert np.sum(tau[6:] ** 2) == pytest.approx(trace.best_y.min(), rel=1e-10)
 
 
-def test_zero_objective_is_guarded_and_keeps_the_weights(plan):
+@ENGINES
+def test_zero_objective_is_guarded_and_keeps_the_weights(plan, engine):
     # Only the vehicle columns are counted and they are zero: y = 0 in every experiment.
     A, b = random_problem(2)
     counted = np.zeros(12)
     counted[[2, 3, 4]] = 1.0
-    trace = plan.determine(A, b, w_fixed(), D0, 5, counted)
+    trace = plan.determine(A, b, w_fixed(), D0, 5, counted, engine=engine)
     assert np.all(np.isfinite(trace.sn))
     assert np.all(trace.types == "M")
     np.testing.assert_array_equal(trace.weights, np.broadcast_to(w_fixed(), (6, 12)))
@@ -124,20 +128,22 @@ def test_zero_objective_is_guarded_and_keeps_the_weights(plan):
     assert np.all(trace.best_y == 0.0)
 
 
-def test_limit_penalty_raises_y_of_experiments_that_break_bounds(plan):
+@ENGINES
+def test_limit_penalty_raises_y_of_experiments_that_break_bounds(plan, engine):
     A, b = random_problem(4)
     upper = np.full(12, 0.05)
-    plain = plan.determine(A, b, w_fixed(), D0, 1, JOINTS)
+    plain = plan.determine(A, b, w_fixed(), D0, 1, JOINTS, engine=engine)
     penalised = plan.determine(A, b, w_fixed(), D0, 1, JOINTS, lower=-upper, upper=upper,
-                               penalty=1e3)
+                               penalty=1e3, engine=engine)
     excess = np.maximum(np.abs(plain.best_tau) - upper, 0.0)
     assert excess.any()
     assert penalised.best_y[0] > plain.best_y[0]
 
 
-def test_deadline_stops_after_the_first_round(plan):
+@ENGINES
+def test_deadline_stops_after_the_first_round(plan, engine):
     A, b = random_problem(1)
-    trace = plan.determine(A, b, w_fixed(), D0, 8, JOINTS, deadline=1e-12)
+    trace = plan.determine(A, b, w_fixed(), D0, 8, JOINTS, deadline=1e-12, engine=engine)
     assert trace.iterations == 1
     assert trace.weights.shape == (2, 12) and trace.sn.shape == (1, 12, 3)
 
@@ -150,11 +156,39 @@ def test_plan_refuses_more_variables_than_columns():
 
 
 @pytest.mark.parametrize(("n", "array"), [(4, "L9"), (3, "L9"), (20, "L81")])
-def test_other_sizes_match_the_reference(n, array):
+@ENGINES
+def test_other_sizes_match_the_reference(n, array, engine):
     A, b = random_problem(9, m=2, n=n)
     counted = np.ones(n)
     w0, d0 = np.ones(n), np.full(n, 0.5)
-    trace = SearchPlan(n, array).determine(A, b, w0, d0, 6, counted)
+    trace = SearchPlan(n, array).determine(A, b, w0, d0, 6, counted, engine=engine)
     reference = determine_looped(A, b, w0, d0, 6, range(n), array=array)
     np.testing.assert_allclose(trace.weights, reference, rtol=1e-12)
     assert not np.allclose(trace.weights[-1], w0)  # the search moved
+
+
+@ENGINES
+def test_engines_agree_with_each_other_including_the_penalty(plan, engine):
+    for problem in uvms_like_problems(20, seed=8):
+        args = (problem.A, problem.b, w_fixed(), D0, 8, JOINTS)
+        bounds = {"lower": problem.lower, "upper": problem.upper, "penalty": 1e3}
+        numpy_trace = plan.determine(*args, **bounds)
+        other = plan.determine(*args, **bounds, engine=engine)
+        np.testing.assert_array_equal(other.levels, numpy_trace.levels)
+        np.testing.assert_allclose(other.weights, numpy_trace.weights, rtol=1e-12)
+        np.testing.assert_allclose(other.sn, numpy_trace.sn, rtol=1e-9)
+        np.testing.assert_allclose(other.best_tau, numpy_trace.best_tau, rtol=1e-9, atol=1e-12)
+
+
+@ENGINES
+def test_rank_deficient_a_raises(plan, engine):
+    A, b = random_problem(3)
+    A[3] = A[0]
+    with pytest.raises(np.linalg.LinAlgError):
+        plan.determine(A, b, w_fixed(), D0, 8, JOINTS, engine=engine)
+
+
+def test_unknown_engine_is_refused(plan):
+    A, b = random_problem(3)
+    with pytest.raises(ValueError, match="engine"):
+        plan.determine(A, b, w_fixed(), D0, 8, JOINTS, engine="fortran")
