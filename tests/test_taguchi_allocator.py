@@ -209,7 +209,6 @@ def test_counted_index_beyond_the_problem_fails_at_allocate():
 
 
 def test_engine_option():
-    from allocation import make_allocator
     assert make_allocator("taguchi").engine == "numba"  # numba is a dependency
     assert make_allocator("taguchi", engine="numpy").engine == "numpy"
     with pytest.raises(ValueError, match="engine"):

@@ -36,6 +36,7 @@ from ..base import Outcome, bounded_least_squares, demand_met, within_bounds
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import TIE_BREAK_WEIGHT
+from .kkt import certify, clip_and_certify
 
 # A solver of one problem from an optional starting point: returns tau or None (failed),
 # and details for ``info``.
@@ -136,6 +137,33 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
         else:
             return polished if is_solution(problem, polished) else None
     return None
+
+
+def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray | None,
+              z_box: np.ndarray | None, tol: float = 1e-9) -> bool:
+    """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
+
+    The convention of qpsolvers and DAQP: ``P tau + A^T y + z_box = 0`` with
+    ``z_box > 0`` only at an upper bound and ``< 0`` only at a lower one. Compiled
+    (:func:`~allocation.qp.kkt.certify`): it runs on every ``qp`` call.
+    """
+    if tau is None or y is None or tau.shape != (problem.n,):
+        return False
+    z_box = np.zeros(problem.n) if z_box is None or np.size(z_box) == 0 else z_box
+    # Some backends hand back lists: the compiled check wants float arrays.
+    y, z_box = np.asarray(y, dtype=float), np.asarray(z_box, dtype=float)
+    return certified_residual(problem, tau, y, z_box, tol) is not None
+
+
+def certified_residual(problem: AllocationProblem, tau: np.ndarray, y: np.ndarray,
+                       z_box: np.ndarray, tol: float = 1e-9,
+                       clip: bool = False) -> float | None:
+    """:func:`certified` and, if so, ``problem.residual(tau)`` in one compiled pass (else
+    None); ``clip`` first projects ``tau`` (then writable) onto the bounds, in place."""
+    kernel = clip_and_certify if clip else certify
+    residual = kernel(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
+                      problem.lower, problem.upper, tol, tol * problem.bound_scale)
+    return None if residual < 0.0 else residual
 
 
 def is_solution(problem: AllocationProblem, tau: np.ndarray | None) -> bool:

@@ -23,7 +23,7 @@ from ..base import Allocator, Outcome, demand_met
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import solver_settings
-from .formulation import recover, tie_break_cost
+from .formulation import certified_residual, polish, recover, tie_break_cost
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
@@ -45,7 +45,8 @@ def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
         np.diag(2.0 * tie_break_cost(problem)), np.zeros(n), np.array(problem.A),
         np.concatenate((problem.upper, problem.b)), np.concatenate((problem.lower, problem.b)),
         sense.copy(), **settings)
-    info = {"exitflag": exitflag, "iterations": details["iterations"]}
+    info = {"exitflag": exitflag, "iterations": details["iterations"],
+            "multipliers": details["lam"]}
     return (tau if exitflag == 1 else None), info
 
 
@@ -72,6 +73,10 @@ class FastQP(Allocator):
     name = "qp"
 
     def __init__(self, **settings) -> None:
+        unknown = set(settings) - set(daqp.Model().settings)
+        if unknown:
+            raise ValueError(f"unknown DAQP setting(s) {sorted(unknown)}; known: "
+                             f"{sorted(daqp.Model().settings)}")
         self.settings = solver_settings("daqp") | settings
         self._workspaces: dict[tuple[int, int], _Workspace] = {}
         self._rescue = None
@@ -80,13 +85,21 @@ class FastQP(Allocator):
         tau, info = self._workspace(problem).solve(problem)
         if tau is None:
             tau, info = self._daqp(problem, None)
+        multipliers = info.pop("multipliers", None)
         if tau is not None:
             # DAQP keeps inactive bounds to its primal tolerance only; projecting onto
             # the box makes the bounds exact (a change within that tolerance), and the
-            # residual check below proves the demand still met.
-            tau = np.minimum(np.maximum(tau, problem.lower), problem.upper)
-            residual = problem.residual(tau)
-            if demand_met(problem, residual):
+            # residual check below proves the demand still met. DAQP's flag is not
+            # trusted alone: its multipliers must prove the point optimal (KKT), else
+            # the active-set polish decides.
+            n = problem.n
+            residual = certified_residual(problem, tau, multipliers[n:], multipliers[:n],
+                                          clip=True)
+            if residual is None:
+                tau = polish(problem, np.minimum(np.maximum(tau, problem.lower), problem.upper))
+                info["polished"] = tau is not None
+                residual = None if tau is None else problem.residual(tau)
+            if residual is not None and demand_met(problem, residual):
                 return Outcome(tau, Status.OPTIMAL, info, residual, 0.0)
         outcome = recover(problem, self._daqp, info)
         if outcome.status is not Status.FAILED:
@@ -109,6 +122,7 @@ class FastQP(Allocator):
     def _daqp(self, problem: AllocationProblem, warm_start: np.ndarray | None):
         tau, info = solve_daqp(problem, warm_start, **self.settings)
         info.update(solver=self.name, path="daqp.solve")
+        info.pop("multipliers")  # recover() verifies what it gets itself
         return tau, info
 
 
@@ -159,7 +173,7 @@ class _Workspace:
             return None, {"solver": "qp", "path": "daqp.Model", "exitflag": int(status)}
         tau, _, exitflag, details = self.model.solve()
         info = {"solver": "qp", "path": "daqp.Model", "exitflag": exitflag,
-                "iterations": details["iterations"]}
+                "iterations": details["iterations"], "multipliers": details["lam"]}
         if exitflag != 1:
             self.model = None  # a failed solve leaves a working set not worth starting from
             return None, info

@@ -4,7 +4,7 @@
     subject to  A tau = b,  lower <= tau <= upper
 
 A result is accepted as it is when the backend's own multipliers prove it optimal
-(:func:`certified`, checked here); otherwise it is polished
+(:func:`~allocation.qp.formulation.certified`, checked here); otherwise it is polished
 (:func:`~allocation.qp.formulation.polish`): the backend identifies the active bounds,
 exact linear algebra finishes the job.
 
@@ -25,35 +25,13 @@ from scipy import sparse
 from ..base import Allocator, Outcome
 from ..problem import AllocationProblem
 from ..settings import solver_settings
-from .formulation import polish, solve_exact, tie_break_cost
+from .formulation import certified, polish, solve_exact, tie_break_cost
 from .native import solve_daqp
 
 
 def qpsolvers_backends() -> list[str]:
     """The qpsolvers backends installed here, sorted."""
     return sorted(qpsolvers.available_solvers)
-
-
-def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray | None,
-              z_box: np.ndarray | None, tol: float = 1e-9) -> bool:
-    """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
-
-    qpsolvers' convention: ``P tau + A^T y + z_box = 0`` with ``z_box > 0`` only at an
-    upper bound and ``< 0`` only at a lower one. A few vector operations, against the
-    active-set polish's least-squares solves.
-    """
-    if tau is None or y is None or tau.shape != (problem.n,):
-        return False
-    if z_box is None or z_box.size == 0:  # no bounds were passed
-        z_box = np.zeros(problem.n)
-    gradient = 2.0 * tie_break_cost(problem) * tau
-    scale = max(1.0, float(np.abs(gradient).max()), float(np.abs(z_box).max()))
-    if np.abs(gradient + problem.A.T.dot(y) + z_box).max() > tol * scale:
-        return False
-    slack = tol * problem.bound_scale
-    wrong = ((z_box > tol * scale) & (tau < problem.upper - slack)) \
-        | ((z_box < -tol * scale) & (tau > problem.lower + slack))
-    return not wrong.any()
 
 
 class QpsolversAllocator(Allocator):
@@ -106,7 +84,11 @@ class QpsolversAllocator(Allocator):
             # DAQP 0.11 reports some feasible problems infeasible; the same solver called
             # with both bounds at b solves them.
             tau, details = solve_daqp(problem, warm_start, **self.settings)
+            multipliers = details.pop("multipliers")
             info.update(details, workaround="native daqp call (qpsolvers equality bounds)")
+            if tau is not None and not certified(problem, tau, multipliers[problem.n:],
+                                                 multipliers[:problem.n]):
+                tau = polish(problem, tau)
         elif solution.found and certified(problem, tau, solution.y, solution.z_box):
             info["polished"] = False  # the backend's own multipliers prove it optimal
         else:
