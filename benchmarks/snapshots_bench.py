@@ -6,9 +6,13 @@ and seed records the allocation problems of seeded, randomly chosen control step
 Every allocator then solves every recorded problem, timed over ``--repeat`` calls.
 
 Per allocator: the relative gap ``(f - f*) / max(f*, floor)`` of its objective
-``f = sum_j tau_j^2`` to the exact optimum ``f*`` of the same problem from ``qp``
-(median, p95, max; over the problems ``qp`` solves to optimality; a negative gap
-means the allocator broke a bound to get below the bounded optimum), the largest
+``f = sum_j tau_j^2`` to the reference ``f*`` of the same problem (median, p95, max,
+min; over the problems that have a reference; a negative gap means the allocator broke
+a bound to get below the bounded optimum). As in ``uvms-bench solvers``, ``f*`` is the
+least objective any exact allocator of the run (``qp``, ``qp:*``, ``nlp:*``) reached
+with status OPTIMAL, so an exact allocator that stops above the others shows a positive
+gap, ``qp`` included. Only when the run compares no exact allocator is ``qp`` run
+as well, untimed and unlisted, as the reference (``REFERENCE``). The largest
 residual ``|A tau - b|`` and bound violation, the counts per status, the time per
 call (median, p99) and the share of calls over the control-period budget (one
 determination for searching allocators such as ``taguchi``, one allocation for the
@@ -47,12 +51,18 @@ from .report import format_table, percentile
 from .sweep import run_tasks
 
 REFERENCE = "qp"
-"""The exact allocator whose optimum every gap is measured against."""
+"""The exact allocator run as the reference when the run compares no exact allocator."""
 
 
 def is_exact(name: str) -> bool:
     """Whether ``name`` claims the exact optimum (``qp``, ``qp:*``, ``nlp:*``)."""
     return name == "qp" or name.startswith(("qp:", "nlp:"))
+
+
+def reference_names(names: Sequence[str]) -> list[str]:
+    """The allocators whose best OPTIMAL objective is ``f*``: the exact ones among
+    ``names``, or ``[REFERENCE]`` (run only as the reference) when there is none."""
+    return [name for name in names if is_exact(name)] or [REFERENCE]
 
 
 @dataclass(frozen=True)
@@ -147,16 +157,19 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``times`` (s into the run), ``reference`` (objective and status of ``qp``), and
-        per allocator lists over the problems: ``objective``, ``residual``,
-        ``bound_violation``, ``status``, ``time_s`` (``repeat`` per problem).
+        ``times`` (s into the run), ``reference`` (objective and status of ``qp`` per
+        problem when no allocator of the task is exact, else None), and per allocator
+        lists over the problems: ``objective``, ``residual``, ``bound_violation``,
+        ``status``, ``time_s`` (``repeat`` per problem).
     """
     problems, times = record_problems(task)
-    reference = make_allocator(REFERENCE)
     # nlp:* gets no thruster model here (unlike in the closed loop): every allocator
-    # solves the same generalized problem, so that its objective compares with qp's.
+    # solves the same generalized problem, so that their objectives compare.
     allocators = {name: make_named_allocator(name) for name in task.allocators}
-    out: dict[str, Any] = {"times": times, "reference": {"objective": [], "status": []},
+    fallback = not any(is_exact(name) for name in allocators)
+    reference = make_allocator(REFERENCE) if fallback else None
+    out: dict[str, Any] = {"times": times,
+                           "reference": {"objective": [], "status": []} if fallback else None,
                            "allocators": {name: {"objective": [], "residual": [],
                                                  "bound_violation": [], "status": [],
                                                  "time_s": []} for name in allocators}}
@@ -164,12 +177,13 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
         # One untimed call each first: first calls build solvers (IPOPT's NLP) and print
         # banners from native code (HiGHS, on stdout, once per process).
         with _native_stdout_silenced():
-            for allocator in [reference, *allocators.values()]:
+            for allocator in [*([reference] if reference else []), *allocators.values()]:
                 allocator.allocate(problems[0])
     for problem in problems:
-        exact = reference.allocate(problem)
-        out["reference"]["objective"].append(exact.objective)
-        out["reference"]["status"].append(exact.status.value)
+        if reference is not None:
+            exact = reference.allocate(problem)
+            out["reference"]["objective"].append(exact.objective)
+            out["reference"]["status"].append(exact.status.value)
         for repetition in range(task.repeat):
             # Interleaved, so that a change of machine load hits every allocator alike.
             for name, allocator in allocators.items():
@@ -239,23 +253,46 @@ def summarize_snapshots(tasks: Sequence[SnapshotTask], results: Sequence[dict], 
                         gap_floor: float) -> dict[str, Any]:
     """Pool the tasks' problems and compute every allocator's figures.
 
+    The reference ``f*`` of a problem is the least objective of the allocators of
+    :func:`reference_names` whose status is OPTIMAL (none: the problem has no reference
+    and counts in no gap).
+
     Returns
     -------
     dict
-        ``problems``, ``reference_optimal`` (how many ``qp`` solved to optimality), and
-        ``allocators``: name -> ``gap_median``, ``gap_p95``, ``gap_max``, ``gap_min``,
-        ``residual_max``, ``bound_violation_max``, ``status_counts``,
-        ``time_median_s``, ``time_p99_s``, ``budget_s``, ``over_budget_share``, ``exact``.
+        ``problems``, ``reference`` (the allocators ``f*`` is the best of),
+        ``reference_run`` (True when ``qp`` was run only as the reference, no allocator
+        compared being exact), ``reference_optimal`` (how many problems have a
+        reference), ``gap_floor``, and ``allocators``: name -> ``gap_median``,
+        ``gap_p95``, ``gap_max``, ``gap_min``, ``residual_max``, ``bound_violation_max``,
+        ``status_counts``, ``time_median_s``, ``time_p99_s``, ``budget_s``,
+        ``over_budget_share``, ``exact``.
     """
-    reference = np.concatenate([r["reference"]["objective"] for r in results])
-    optimal = np.concatenate([np.array(r["reference"]["status"]) == Status.OPTIMAL.value
-                              for r in results])
+    names = tasks[0].allocators
+    pooled_all = {name: {key: np.concatenate([r["allocators"][name][key] for r in results])
+                         for key in ("objective", "residual", "bound_violation", "status",
+                                     "time_s")}
+                  for name in names}
+    exact_names = reference_names(names)
+    reference_run = not any(is_exact(name) for name in names)
+    if reference_run:
+        candidates = [(np.concatenate([r["reference"]["objective"] for r in results]),
+                       np.concatenate([r["reference"]["status"] for r in results]))]
+    else:
+        candidates = [(pooled_all[name]["objective"], pooled_all[name]["status"])
+                      for name in exact_names]
+    count = sum(len(r["times"]) for r in results)
+    reference = np.full(count, np.inf)
+    for objective, status in candidates:
+        reference = np.where(status == Status.OPTIMAL.value,
+                             np.minimum(reference, objective), reference)
+    optimal = np.isfinite(reference)
     searching = settings()["budget"]["searching"]
     allocators = {}
-    for name in tasks[0].allocators:
-        pooled = {key: np.concatenate([r["allocators"][name][key] for r in results])
-                  for key in ("objective", "residual", "bound_violation", "status", "time_s")}
-        gaps = ((pooled["objective"] - reference) / np.maximum(reference, gap_floor))[optimal]
+    for name in names:
+        pooled = pooled_all[name]
+        gaps = ((pooled["objective"][optimal] - reference[optimal])
+                / np.maximum(reference[optimal], gap_floor))
         statuses = pooled["status"].tolist()
         budget = search_budget_s if name in searching else budget_s
         times = pooled["time_s"]
@@ -271,7 +308,7 @@ def summarize_snapshots(tasks: Sequence[SnapshotTask], results: Sequence[dict], 
             "time_median_s": float(np.median(times)), "time_p99_s": percentile(times, 99),
             "budget_s": budget, "over_budget_share": float(np.mean(times > budget)),
         }
-    return {"problems": int(reference.size), "reference": REFERENCE,
+    return {"problems": count, "reference": exact_names, "reference_run": reference_run,
             "reference_optimal": int(optimal.sum()), "gap_floor": gap_floor,
             "allocators": allocators}
 
@@ -310,11 +347,17 @@ def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequenc
 
 def snapshots_header(report: dict[str, Any], scenarios: Sequence[str],
                      seeds: Sequence[int]) -> str:
-    """The line above the table: where the problems came from."""
+    """The line above the table: where the problems came from, what the gap is."""
+    if report["reference_run"]:
+        source = (f"f* the objective of {', '.join(report['reference'])} where its status is "
+                  f"optimal (run only as the reference: no allocator compared is exact)")
+    else:
+        source = (f"f* the least objective with status optimal of the exact "
+                  f"{', '.join(report['reference'])}")
     return (f"{report['problems']} allocation problems from closed-loop 'fixed' valve turns "
             f"(scenarios {', '.join(scenarios)}; seeds {', '.join(map(str, seeds))}); "
-            f"gap (f - f*)/f* to the {report['reference']} optimum, "
-            f"{report['reference_optimal']} problems with one")
+            f"gap (f - f*)/max(f*, {report['gap_floor']:g}), {source}; "
+            f"{report['reference_optimal']} problems with an f*")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -4,7 +4,10 @@ Each control step, on the controller's (nominal) model at the measured configura
 
     u = M_u (q_u''_d + K_D e' + K_P e) + D_u q_u' + f_V(qV') e4,     e = q_u,d - q_u
 
-with ``f_V`` the nominal valve friction, then ``tau_r`` from the allocation problem
+with ``f_V`` the nominal valve friction, a feed-forward of ours [chosen] that DESIGN
+section 4's law does not have (off with ``control.valve_friction_feedforward = false``:
+the valve friction is part of ``tau_ext`` in the dynamics and the nominal model knows
+it), then ``tau_r`` from the allocation problem
 ``A = Gamma^T``, ``b = u``, cost 1 on the joints and 0 on the vehicle, box bounds from
 the thrusters and the joint limits. The allocator's :meth:`allocate` (the search, for
 searching allocators) runs every ``search_every`` steps and :meth:`reallocate` on the
@@ -59,6 +62,7 @@ class Controller:
         self.search_every = int(search_every)
         self.kp = np.array(p["control.kp"], dtype=float)
         self.kd = np.array(p["control.kd"], dtype=float)
+        self.valve_friction_feedforward = bool(p["control.valve_friction_feedforward"])
         self.cost = np.array([p["control.vehicle_cost"]] * 6 + [p["control.joint_cost"]] * 6,
                              dtype=float)
         self.lower, self.upper = allocation_bounds(model)
@@ -69,14 +73,19 @@ class Controller:
 
     def demand(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
                qdd_d: np.ndarray, time: float | None = None) -> np.ndarray:
-        """The generalized force ``u`` (4,) at measured ``q``, ``qd``; fills ``self.data``."""
+        """The generalized force ``u`` (4,) at measured ``q``, ``qd``; fills ``self.data``.
+
+        With ``control.valve_friction_feedforward`` (the default) ``u[3]`` includes the
+        nominal valve friction :func:`valve_friction` at ``qd[3]``.
+        """
         model, data = self.model, self.data
         compute_kinematics(model, data, q, time)
         compute_dynamics(model, data)
         acceleration = qdd_d + self.kd * (qd_d - qd) + self.kp * (q_d - q)
         u = data.M_u @ acceleration + data.D_u @ qd
-        u[3] += valve_friction(qd[3], model.valve_coulomb, model.valve_viscous,
-                               model.valve_stribeck)
+        if self.valve_friction_feedforward:
+            u[3] += valve_friction(qd[3], model.valve_coulomb, model.valve_viscous,
+                                   model.valve_stribeck)
         return u
 
     def step(self, k: int, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,

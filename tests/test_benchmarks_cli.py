@@ -64,12 +64,21 @@ def test_snapshots_json_csv_and_exact_gaps(tmp_path, capsys):
     report = _json(tmp_path / "s.json")
     assert set(report["allocators"]) == {*available_allocators()}
     assert report["problems"] == 12 and report["reference_optimal"] == 12
+    # f* is the best optimal objective of all exact allocators, so a qp (or any exact
+    # allocator) that stops above the others shows gap_max > 0, and one that gets below
+    # them without claiming optimality (a broken bound) shows gap_min < 0.
+    assert not report["reference_run"]
+    assert set(report["reference"]) == {name for name in report["allocators"]
+                                        if report["allocators"][name]["exact"]}
+    assert ("f* the least objective with status optimal of the exact "
+            + ", ".join(report["reference"])) in out
     for name, entry in report["allocators"].items():
         assert SNAPSHOT_KEYS <= set(entry), name
         assert sum(entry["status_counts"].values()) == 12
         assert name in out
         if entry["exact"]:
             assert entry["gap_max"] <= 1e-6, (name, entry["gap_max"])
+            assert entry["gap_min"] >= -1e-6, (name, entry["gap_min"])
             assert entry["status_counts"] == {"optimal": 12}
     assert report["config"]["seeds"] == [0] and "numpy" in report["versions"]
     lines = (tmp_path / "s.csv").read_text().splitlines()
@@ -164,3 +173,47 @@ def test_bad_input_one_line_exit_2(capsys, argv, message):
     assert message in err
     assert len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err
+
+
+def _task_result(objectives: dict[str, list[float]], statuses: dict[str, list[str]],
+                 reference=None) -> dict:
+    count = len(next(iter(objectives.values())))
+    return {"times": [0.0] * count, "reference": reference,
+            "allocators": {name: {"objective": values, "residual": [0.0] * count,
+                                  "bound_violation": [0.0] * count,
+                                  "status": statuses[name], "time_s": [1e-4] * count}
+                           for name, values in objectives.items()}}
+
+
+def test_snapshot_gap_is_to_the_best_exact_allocator():
+    from benchmarks.snapshots_bench import SnapshotTask, summarize_snapshots
+
+    def summary(names, result):
+        task = SnapshotTask("paper", 0, {}, None, 1.0, 3, 1, tuple(names))
+        return summarize_snapshots([task], [result], budget_s=1e-3, search_budget_s=5e-2,
+                                   gap_floor=1e-9)
+
+    opt, sub = "optimal", "suboptimal"
+    # qp stops 1 % above qp:daqp on problem 0; nlp:ipopt gets below both on problem 1
+    # without claiming optimality (it broke a bound), so it is no reference there;
+    # problem 2 has no optimal exact result, so no reference and no gap.
+    report = summary(["qp", "qp:daqp", "nlp:ipopt", "wpi"], _task_result(
+        {"qp": [2.02, 1.0, 5.0], "qp:daqp": [2.0, 1.0, 5.0], "nlp:ipopt": [2.0, 0.5, 5.0],
+         "wpi": [4.0, 1.5, 6.0]},
+        {"qp": [opt, opt, sub], "qp:daqp": [opt, opt, "failed"], "nlp:ipopt": [opt, sub, sub],
+         "wpi": [sub, sub, sub]}))
+    assert report["reference"] == ["qp", "qp:daqp", "nlp:ipopt"]
+    assert not report["reference_run"] and report["reference_optimal"] == 2
+    gaps = {name: (e["gap_min"], e["gap_max"]) for name, e in report["allocators"].items()}
+    assert gaps["qp"] == pytest.approx((0.0, 0.01))
+    assert gaps["qp:daqp"] == pytest.approx((0.0, 0.0))
+    assert gaps["nlp:ipopt"] == pytest.approx((-0.5, 0.0))
+    assert gaps["wpi"] == pytest.approx((0.5, 1.0))
+    # No exact allocator compared: qp's recorded reference run is f* where it is optimal.
+    report = summary(["wpi"], _task_result(
+        {"wpi": [4.0, 1.5, 6.0]}, {"wpi": [sub, sub, sub]},
+        reference={"objective": [2.0, 1.0, 5.0], "status": [opt, opt, "failed"]}))
+    assert report["reference"] == ["qp"] and report["reference_run"]
+    assert report["reference_optimal"] == 2
+    assert (report["allocators"]["wpi"]["gap_min"],
+            report["allocators"]["wpi"]["gap_max"]) == pytest.approx((0.5, 1.0))

@@ -10,13 +10,16 @@ import pytest
 from allocation import available_allocators, make_allocator, w_fixed
 from models import (
     ACTUATOR_NAMES,
+    Controller,
     DivergenceError,
+    ParameterError,
     Plant,
     UvmsModel,
-    closure_residual,
     compute_kinematics,
+    default_params_dict,
     load_params,
     simulate,
+    valve_friction,
 )
 
 DURATION = 30.0  # the 24.5 s turn with 2.75 s holds on both sides
@@ -50,20 +53,109 @@ def test_result_series_have_consistent_shapes(runs):
         assert math.isfinite(result.summary[key])
 
 
+def _world_tool_poses(model: UvmsModel, q_all: np.ndarray, arm: int) -> np.ndarray:
+    """Forward kinematics of one arm over a run, (T, 3) ``[px, py, phi]``, written out
+    here in numpy (not models.tool_pose) from the model's link lengths and base."""
+    l1, l2, l3 = model.link_lengths[arm]
+    bx, by = model.base[arm]
+    x, y, psi = q_all[:, 0], q_all[:, 1], q_all[:, 2]
+    t1 = q_all[:, 3 + 3 * arm]
+    t12 = t1 + q_all[:, 4 + 3 * arm]
+    t123 = t12 + q_all[:, 5 + 3 * arm]
+    body = np.stack([bx + l1 * np.cos(t1) + l2 * np.cos(t12) + l3 * np.cos(t123),
+                     by + l1 * np.sin(t1) + l2 * np.sin(t12) + l3 * np.sin(t123)])
+    c, s = np.cos(psi), np.sin(psi)
+    return np.stack([x + c * body[0] - s * body[1], y + s * body[0] + c * body[1],
+                     psi + t123], axis=1)
+
+
+def _wrapped(angles: np.ndarray) -> np.ndarray:
+    return (angles + np.pi) % (2.0 * np.pi) - np.pi
+
+
 @pytest.mark.parametrize("name", ["fixed", "qp", "taguchi"])
 def test_closure_constraints_hold_over_the_run(runs, name):
     result = runs[name]
-    assert result.summary["max_constraint_violation"] < 1e-10
-    # The recorded joint motion is the constraint Jacobian's: dq_all/dt = Lambda q_u'
-    # on the plant's own (perturbed) geometry, rebuilt from the same seed.
+    T, h = result.time.size, result.time[1] - result.time[0]
+    # The plant's own (perturbed) geometry, rebuilt from the run's seed. Precondition,
+    # not a check: the same inverse kinematics of the same q_u gives the same q_all.
     plant = Plant(UvmsModel.from_params(), np.random.default_rng(0))
-    dt = result.time[1] - result.time[0]
-    for k in range(2000, result.time.size - 1, 5000):
+    compute_kinematics(plant.model, plant.data, result.q_u[T // 2])
+    np.testing.assert_array_equal(plant.data.q_all, result.q_all[T // 2])
+    # Premise of the quadrature below (the plant's semi-implicit Euler step):
+    # q_u moves on a straight line at q_u'[k+1] from sample k to k+1.
+    np.testing.assert_allclose(np.diff(result.q_u, axis=0), h * result.qd_u[1:],
+                               rtol=0, atol=1e-15)
+
+    # Independent check of the constraint Jacobian against the recorded configuration:
+    # q_all comes from the inverse kinematics of q_u, Lambda from its closed form, so
+    # q_all(t) - q_all(0) = int Lambda(q_u) q_u' dt holds only if Lambda is right (on the
+    # plant's geometry). Trapezoid rule over every step, cumulative over the run.
+    step = np.diff(result.q_all, axis=0)
+    step[:, 2:] = _wrapped(step[:, 2:])  # angles: no 2 pi jumps of atan2
+    Lambda = np.empty((T, 10, 4))
+    for k in range(T):
         compute_kinematics(plant.model, plant.data, result.q_u[k])
-        np.testing.assert_allclose(plant.data.q_all, result.q_all[k], atol=1e-12)
-        rate = (result.q_all[k + 1] - result.q_all[k]) / dt
-        np.testing.assert_allclose(rate, plant.data.Lambda @ result.qd_u[k + 1], atol=1e-3)
-        assert closure_residual(plant.model, result.q_all[k]) < 1e-10
+        Lambda[k] = plant.data.Lambda
+    trapezoid = 0.5 * h * np.einsum("kij,kj->ki", Lambda[:-1] + Lambda[1:], result.qd_u[1:])
+    motion = np.abs(step).sum(axis=0)  # path length per coordinate over the run
+    drift = np.abs(np.cumsum(trapezoid - step, axis=0)).max(axis=0)
+    print(f"{name}: trapezoid drift / motion {np.max(drift / motion):.2e}")
+    assert np.all(drift <= 1e-7 * motion), drift / motion
+
+    # The rate check, per step: (q_all[k+1] - q_all[k]) / h = Lambda(midpoint) q_u'[k+1]
+    # up to O(h^2) (measured: 2e-8 of the step), every tenth step.
+    picked = np.arange(0, T - 1, 10)
+    midpoint = np.empty((picked.size, 10))
+    for row, k in enumerate(picked):
+        compute_kinematics(plant.model, plant.data, 0.5 * (result.q_u[k] + result.q_u[k + 1]))
+        midpoint[row] = plant.data.Lambda @ result.qd_u[k + 1]
+    rate = step[picked] / h
+    error = np.linalg.norm(midpoint - rate, axis=1)
+    print(f"{name}: midpoint rate error / rate {np.max(error / np.linalg.norm(rate, axis=1)):.2e}")
+    assert np.all(error <= 1e-6 * np.linalg.norm(rate, axis=1) + 1e-12)
+
+    # Consistency of the inverse kinematics (true by construction for a correct IK):
+    # forward kinematics of the recorded q_all on the plant's geometry puts the working
+    # tool on the valve handle circle at the recorded valve angle and the clamping tool
+    # on the pipe. max_constraint_violation is the plant's own residual of the same kind.
+    assert result.summary["max_constraint_violation"] < 1e-10
+    model, qV = plant.model, result.q_u[:, 3]
+    working = _world_tool_poses(model, result.q_all, 0)
+    centre, r = np.array(model.valve_centre), model.grasp_radius
+    np.testing.assert_allclose(working[:, :2], centre + r * np.stack([np.cos(qV), np.sin(qV)], 1),
+                               rtol=0, atol=1e-10)
+    np.testing.assert_allclose(_wrapped(working[:, 2] - qV - model.working_tool_offset), 0.0,
+                               atol=1e-10)
+    clamping = _world_tool_poses(model, result.q_all, 1)
+    np.testing.assert_allclose(clamping[:, :2], np.broadcast_to(model.clamp_point, (T, 2)),
+                               rtol=0, atol=1e-10)
+    np.testing.assert_allclose(_wrapped(clamping[:, 2] - model.clamp_angle), 0.0, atol=1e-10)
+
+
+def test_valve_friction_feedforward_switch(runs):
+    """control.valve_friction_feedforward adds exactly the nominal valve friction to u[3]."""
+    on_params = load_params()
+    off_params = load_params(overrides={"control.valve_friction_feedforward": False})
+    assert on_params["control.valve_friction_feedforward"] is True  # today's behaviour
+    result = runs["fixed"]
+    k = int(np.argmax(np.abs(result.qd_u[:, 3])))  # mid-turn: the friction is well away from 0
+    state = (result.q_u[k], result.qd_u[k], result.q_u_desired[k], np.zeros(4), np.zeros(4))
+    on = Controller(UvmsModel.from_params(on_params), make_allocator("wpi"), 1).demand(*state)
+    off = Controller(UvmsModel.from_params(off_params), make_allocator("wpi"), 1).demand(*state)
+    model = UvmsModel.from_params(on_params)
+    friction = valve_friction(result.qd_u[k, 3], model.valve_coulomb, model.valve_viscous,
+                              model.valve_stribeck)
+    assert abs(friction) > 0.5 * model.valve_coulomb > 0
+    np.testing.assert_array_equal(on[:3], off[:3])
+    assert on[3] == off[3] + friction
+    # The key is validated like every other: a bool, and required.
+    with pytest.raises(ParameterError, match=r"valve_friction_feedforward.*must be a bool"):
+        load_params(overrides={"control.valve_friction_feedforward": 1})
+    tree = default_params_dict()
+    del tree["control"]["valve_friction_feedforward"]
+    with pytest.raises(ParameterError, match=r"missing key 'control\.valve_friction_feedforward'"):
+        load_params(tree)
 
 
 @pytest.mark.parametrize("name", ["fixed", "qp", "taguchi"])
