@@ -80,6 +80,21 @@ class NlpAllocator(Allocator):
         self.ipopt_options = solver_settings("ipopt") | ipopt_options
         self._built: dict[tuple[int, int], _Built] = {}
         self.reset()
+        if ipopt_options:
+            self._probe(ipopt_options)
+
+    def _probe(self, options: dict) -> None:
+        """Refuse, now rather than at every allocation, options IPOPT rejects."""
+        x = ca.SX.sym("x")
+        try:
+            solver = ca.nlpsol("probe", "ipopt", {"x": x, "f": x * x},
+                               {"ipopt": self.ipopt_options, "print_time": False})
+            solver(x0=1.0)
+            status = solver.stats()["return_status"]
+        except Exception as exc:
+            raise ValueError(f"nlp:ipopt: bad option(s) {sorted(options)}: {exc}") from None
+        if status == "Invalid_Option":
+            raise ValueError(f"nlp:ipopt: IPOPT refuses option(s) {sorted(options)}")
 
     def reset(self) -> None:
         """Forget the previous commands (rate limits start from the model's initial ones)."""

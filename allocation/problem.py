@@ -19,6 +19,8 @@ import numpy as np
 
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real, got complex values")
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -96,6 +98,8 @@ class AllocationProblem:
                     f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
             raise ValueError("lower may not be +inf and upper may not be -inf")
         names = self.names
+        if isinstance(names, str):
+            raise ValueError(f"names must be a sequence of strings, got the string {names!r}")
         if names is not None:
             names = tuple(str(item) for item in names)
             if len(names) != n:
@@ -186,8 +190,10 @@ class AllocationProblem:
         if new_b.shape != self.b.shape:
             raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
         if not math.isfinite(new_A.sum() + new_b.sum()):
-            name = "A" if not np.isfinite(new_A).all() else "b"
-            raise ValueError(f"{name} must be finite (found NaN or inf)")
+            # A sum of finite entries can overflow: only a non-finite entry is an error.
+            for name, array in (("A", new_A), ("b", new_b)):
+                if not np.isfinite(array).all():
+                    raise ValueError(f"{name} must be finite (found NaN or inf)")
         problem = object.__new__(AllocationProblem)
         for attribute, value in (("A", new_A), ("b", new_b), ("cost", self.cost),
                                  ("lower", self.lower), ("upper", self.upper),

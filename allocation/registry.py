@@ -60,9 +60,15 @@ def make_allocator(name: str, **options) -> Allocator:
         For an unknown name (the message lists the available ones) or a bad option.
     """
     if name in _registered:
-        return _registered[name](**options)
-    if name in _builtin():
-        return _builtin()[name](**options)
-    if name in _plugins():
-        return _plugins()[name].load()(**options)
-    raise ValueError(f"unknown allocator {name!r}; available: {', '.join(available_allocators())}")
+        factory = _registered[name]
+    elif name in _builtin():
+        factory = _builtin()[name]
+    elif name in _plugins():
+        factory = _plugins()[name].load()
+    else:
+        raise ValueError(f"unknown allocator {name!r}; "
+                         f"available: {', '.join(available_allocators())}")
+    try:
+        return factory(**options)
+    except TypeError as exc:  # an unknown keyword: a bad option, as any other
+        raise ValueError(f"bad option for allocator {name!r}: {exc}") from None

@@ -352,3 +352,19 @@ def test_certificate_accepts_true_multipliers_and_rejects_wrong_ones():
     # A positive bound multiplier away from the bound breaks complementarity.
     loose = AllocationProblem([[1.0, 1.0]], [3.0], [1.0, 1.0], [-5.0, -5.0], [2.0, 5.0])
     assert not certified(loose, np.array([1.0, 2.0]), np.array([-4.0]), np.array([2.0, 0.0]))
+
+
+@pytest.mark.parametrize(("name", "options"), [
+    ("qp", {"bogus": 1}), ("qp:osqp", {"bogus": 1}), ("qp:daqp", {"bogus": 1}),
+    ("qp:clarabel", {"bogus": 1}), ("qp:osqp", {"eps_abs": "tight"}),
+    ("nlp:ipopt", {"bogus": 1}), ("wpi", {"bogus": 1}), ("taguchi", {"bogus": 1})])
+def test_bad_options_are_refused_when_the_allocator_is_made(name, options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        make_allocator(name, **options)
+
+
+def test_good_backend_options_are_accepted_and_used():
+    allocator = make_allocator("qp:osqp", eps_abs=1e-9, eps_rel=1e-9)
+    assert allocator.settings["eps_abs"] == 1e-9
+    problem = AllocationProblem([[1.0, 2.0]], [2.0], [1.0, 1.0])
+    assert allocator.allocate(problem).status is Status.OPTIMAL

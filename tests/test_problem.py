@@ -65,3 +65,17 @@ def test_updated_shares_the_validated_parts_and_checks_the_new_ones():
                               ({"b": [np.inf, 0.0]}, "b")):
         with pytest.raises(ValueError, match=argument):
             problem.updated(**changes)
+
+
+def test_complex_values_and_a_bare_string_of_names_are_refused():
+    with pytest.raises(ValueError, match="A must be real"):
+        AllocationProblem(GOOD["A"] + 1j, GOOD["b"], GOOD["cost"])
+    with pytest.raises(ValueError, match="names"):
+        AllocationProblem(**(GOOD | {"names": "abc"}))
+
+
+def test_huge_finite_entries_are_accepted_by_both_constructors():
+    # The sum of these finite entries overflows to inf; that is no reason to refuse them.
+    huge = np.array([[1e308, 1e308, 0.0], [0.0, 1.0, -1.0]])
+    problem = AllocationProblem(huge, [1.0, 2.0], [1.0, 1.0, 1.0])
+    assert problem.updated(A=huge).A[0, 0] == 1e308

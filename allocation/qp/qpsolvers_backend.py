@@ -53,6 +53,20 @@ class QpsolversAllocator(Allocator):
         self.name = f"qp:{backend}"
         self.settings = solver_settings(backend) | settings
         self._sparse = backend not in qpsolvers.dense_solvers
+        if settings:
+            self._probe(settings)
+
+    def _probe(self, settings: dict) -> None:
+        """Refuse, now rather than at every allocation, settings the backend rejects."""
+        probe = AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0], [-1.0, -1.0], [1.0, 1.0])
+        try:
+            tau, _ = self._solve_from(probe, None)
+        except Exception as exc:
+            raise ValueError(f"{self.name}: bad setting(s) {sorted(settings)}: "
+                             f"{type(exc).__name__}: {exc}") from None
+        if tau is None:
+            raise ValueError(f"{self.name}: with setting(s) {sorted(settings)} the backend "
+                             "fails a two-variable test problem")
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         return solve_exact(problem, lambda target, start: self._solve_from(
