@@ -306,14 +306,15 @@ class TaguchiAllocator(Allocator):
         counted = self._counted_vector(problem)
         try:
             trace = self.determine(problem, counted)
-        except np.linalg.LinAlgError as exc:
-            # Rank-deficient A (an arm singularity): no experiment can be evaluated, so
-            # apply the last weights by the least-squares rule instead of failing.
+            weights = trace.weights[-1]
+            tau = weighted_pseudoinverse(problem.A, problem.b, weights)
+        except (np.linalg.LinAlgError, FloatingPointError) as exc:
+            # A (nearly) rank-deficient A, an arm singularity, or efforts that overflow:
+            # the experiments cannot be compared, so apply the last weights by the
+            # least-squares rule instead of failing.
             outcome = self._solve_reusing(problem, warm_start)
             outcome.info["error"] = f"search skipped: {type(exc).__name__}: {exc}"
             return outcome
-        weights = trace.weights[-1]
-        tau = weighted_pseudoinverse(problem.A, problem.b, weights)
         y = self._y(problem, counted, tau)
         applied = "final"
         best_y = float(trace.best_y.min())

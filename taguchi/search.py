@@ -237,9 +237,14 @@ class SearchPlan:
 
     def _trace(self, weights, widths, choices, level_means, best_y, best_weights,
                best_tau) -> Trace:
-        """A determination's :class:`Trace` from its per-round lists or arrays."""
+        """A determination's :class:`Trace` from its per-round lists or arrays.
+
+        Raises FloatingPointError if no experiment gave a finite ``y`` (overflow).
+        """
         n = self.n
         done = len(choices)
+        if best_weights is None or not np.isfinite(best_y).any():
+            raise FloatingPointError("no experiment of the search gave a finite objective")
         weights, widths = np.asarray(weights), np.asarray(widths)
         choices, level_means = np.asarray(choices), np.asarray(level_means)
         best_y = np.asarray(best_y)

@@ -214,14 +214,31 @@ def test_a_failing_solver_is_a_status_with_a_finite_fallback(allocator):
     assert result.info["fallback"] == "bounded least squares" and result.info["error"]
 
 
-def test_solver_failure_inside_a_real_backend_is_reported_not_raised():
-    # An iteration limit of 1 makes DAQP give up on a problem with active bounds.
+def test_solver_failure_inside_a_real_backend_is_reported_not_raised(monkeypatch):
+    # The backend itself raises on every call: allocate reports FAILED, with the finite
+    # bounded least-squares fallback that meets the (reachable) demand.
+    import qpsolvers
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("backend crashed")
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", broken)
+    problem = AllocationProblem(np.ones((1, 4)), [3.5], np.ones(4), -np.ones(4), np.ones(4))
+    result = make_allocator("qp:clarabel").allocate(problem)
+    assert result.status is Status.FAILED
+    assert "backend crashed" in result.info["error"]
+    assert result.info["fallback"] == "bounded least squares"
+    assert np.all(np.isfinite(result.tau)) and result.residual < 1e-8
+    assert result.bound_violation == 0.0
+
+
+def test_daqp_giving_up_is_recovered_exactly():
+    # An iteration limit of 1 makes DAQP give up on a problem with active bounds; `qp`
+    # recovers (restart, polish or its Clarabel rescue) and still proves the optimum.
     problem = AllocationProblem(np.ones((1, 4)), [3.5], np.ones(4), -np.ones(4), np.ones(4))
     result = make_allocator("qp", iter_limit=1).allocate(problem)
-    assert result.status in (Status.OPTIMAL, Status.FAILED)
-    assert np.all(np.isfinite(result.tau)) and result.residual < 1e-8
-    if result.status is Status.FAILED:
-        assert "fallback" in result.info
+    assert result.status is Status.OPTIMAL
+    np.testing.assert_allclose(result.tau, [0.875] * 4, atol=1e-9)
 
 
 def test_allocation_fields_and_timing():

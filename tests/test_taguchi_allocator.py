@@ -213,3 +213,19 @@ def test_engine_option():
     assert make_allocator("taguchi", engine="numpy").engine == "numpy"
     with pytest.raises(ValueError, match="engine"):
         make_allocator("taguchi", engine="gpu")
+
+
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_overflowing_or_singular_problems_skip_the_search_and_stay_finite(engine):
+    allocator = make_allocator("taguchi", engine=engine)
+    rng = np.random.default_rng(2)
+    huge = AllocationProblem(rng.normal(size=(4, 12)) * 1e200, rng.normal(size=4),
+                             np.r_[np.zeros(6), np.ones(6)])
+    A = rng.normal(size=(4, 12))
+    A[3] = A[0]
+    singular = AllocationProblem(A, A @ rng.normal(size=12), np.r_[np.zeros(6), np.ones(6)])
+    for problem in (huge, singular):
+        result = allocator.allocate(problem)
+        assert np.all(np.isfinite(result.tau))
+        assert result.status is not Status.FAILED, result.info
+        assert result.info["error"].startswith("search skipped")
