@@ -24,14 +24,16 @@ from .settings import BOUND_TOL, RESIDUAL_TOL
 
 class Outcome(NamedTuple):
     """What ``_solve`` returns: the efforts, a status, solver details and, when the
-    solver already computed them, ``problem.residual(tau)`` and
-    ``problem.bound_violation(tau)`` (saves recomputing them on the hot path)."""
+    solver already computed them, ``problem.residual(tau)``,
+    ``problem.bound_violation(tau)`` and ``problem.objective(tau)`` (saves recomputing
+    them on the hot path)."""
 
     tau: np.ndarray
     status: Status
     info: dict[str, Any]
     residual: float | None = None
     bound_violation: float | None = None
+    objective: float | None = None
 
 
 def demand_met(problem: AllocationProblem, residual: float) -> bool:
@@ -144,7 +146,10 @@ class Allocator(ABC):
         violation = outcome.bound_violation
         if violation is None:
             violation = problem.bound_violation(tau)
-        return Allocation(tau, outcome.status, problem.objective(tau), residual, violation,
+        objective = outcome.objective
+        if objective is None:
+            objective = problem.objective(tau)
+        return Allocation(tau, outcome.status, objective, residual, violation,
                           perf_counter() - start, outcome.info)
 
     def _solve_reusing(self, problem: AllocationProblem,

@@ -36,7 +36,7 @@ from ..base import Outcome, bounded_least_squares, demand_met, within_bounds
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import TIE_BREAK_WEIGHT
-from .kkt import certify, clip_and_certify
+from .kkt import certify
 
 # A solver of one problem from an optional starting point: returns tau or None (failed),
 # and details for ``info``.
@@ -139,8 +139,11 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
     return None
 
 
+CERTIFICATE_TOL = 1e-9  # KKT residual allowed, relative to the gradient's scale
+
+
 def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray | None,
-              z_box: np.ndarray | None, tol: float = 1e-9) -> bool:
+              z_box: np.ndarray | None, tol: float = CERTIFICATE_TOL) -> bool:
     """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
 
     The convention of qpsolvers and DAQP: ``P tau + A^T y + z_box = 0`` with
@@ -156,13 +159,11 @@ def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray 
 
 
 def certified_residual(problem: AllocationProblem, tau: np.ndarray, y: np.ndarray,
-                       z_box: np.ndarray, tol: float = 1e-9,
-                       clip: bool = False) -> float | None:
+                       z_box: np.ndarray, tol: float = CERTIFICATE_TOL) -> float | None:
     """:func:`certified` and, if so, ``problem.residual(tau)`` in one compiled pass (else
-    None); ``clip`` first projects ``tau`` (then writable) onto the bounds, in place."""
-    kernel = clip_and_certify if clip else certify
-    residual = kernel(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
-                      problem.lower, problem.upper, tol, tol * problem.bound_scale)
+    None)."""
+    residual = certify(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
+                       problem.lower, problem.upper, tol, tol * problem.bound_scale)
     return None if residual < 0.0 else residual
 
 

@@ -46,10 +46,15 @@ def certify(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray, y: 
 
 
 @njit(cache=True, error_model="numpy")
-def clip_and_certify(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
-                     y: np.ndarray, z_box: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                     tol: float, slack: float) -> float:
-    """:func:`certify` after projecting ``tau`` (writable) onto ``[lower, upper]`` in place."""
+def clip_certify_measure(A: np.ndarray, b: np.ndarray, cost: np.ndarray,
+                         true_cost: np.ndarray, tau: np.ndarray, y: np.ndarray,
+                         z_box: np.ndarray, lower: np.ndarray, upper: np.ndarray, tol: float,
+                         slack: float) -> tuple[float, float]:
+    """Project ``tau`` (writable) onto ``[lower, upper]`` in place, then return
+    (:func:`certify`'s result, ``sum true_cost tau^2``): the whole check of a ``qp``
+    result in one call."""
+    objective = 0.0
     for i in range(tau.shape[0]):
         tau[i] = min(max(tau[i], lower[i]), upper[i])
-    return certify(A, b, cost, tau, y, z_box, lower, upper, tol, slack)
+        objective += true_cost[i] * tau[i] * tau[i]
+    return certify(A, b, cost, tau, y, z_box, lower, upper, tol, slack), objective

@@ -23,7 +23,8 @@ from ..base import Allocator, Outcome, demand_met
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import solver_settings
-from .formulation import certified_residual, polish, recover, tie_break_cost
+from .formulation import CERTIFICATE_TOL, polish, recover, tie_break_cost
+from .kkt import clip_certify_measure
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
@@ -91,16 +92,21 @@ class FastQP(Allocator):
             # the box makes the bounds exact (a change within that tolerance), and the
             # residual check below proves the demand still met. DAQP's flag is not
             # trusted alone: its multipliers must prove the point optimal (KKT), else
-            # the active-set polish decides.
+            # the active-set polish decides. One compiled pass does all of it.
             n = problem.n
-            residual = certified_residual(problem, tau, multipliers[n:], multipliers[:n],
-                                          clip=True)
-            if residual is None:
-                tau = polish(problem, np.minimum(np.maximum(tau, problem.lower), problem.upper))
+            residual, objective = clip_certify_measure(
+                problem.A, problem.b, tie_break_cost(problem), problem.cost, tau,
+                multipliers[n:], multipliers[:n], problem.lower, problem.upper,
+                CERTIFICATE_TOL, CERTIFICATE_TOL * problem.bound_scale)
+            if residual >= 0.0 and demand_met(problem, residual):
+                return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective)
+            if residual < 0.0:
+                tau = polish(problem, tau)
                 info["polished"] = tau is not None
-                residual = None if tau is None else problem.residual(tau)
-            if residual is not None and demand_met(problem, residual):
-                return Outcome(tau, Status.OPTIMAL, info, residual, 0.0)
+                if tau is not None:
+                    residual = problem.residual(tau)
+                    if demand_met(problem, residual):
+                        return Outcome(tau, Status.OPTIMAL, info, residual)
         outcome = recover(problem, self._daqp, info)
         if outcome.status is not Status.FAILED:
             return outcome
