@@ -3,8 +3,8 @@
 Per allocator: median and p99 microseconds per ``allocate`` call, status counts,
 failures, and the relative gap of its objective to the best objective any exact
 allocator reached on the same problem (reachable problems only). Two baselines are
-timed in the same run, interleaved with the allocators: DAQP's Python API called
-directly on prebuilt arrays (the target of ``qp``) and the bare numpy closed form of
+timed in the same run, each right beside its allocator (before or after it in turn):
+DAQP's Python API called directly (the target of ``qp``) and the bare numpy closed form of
 the weighted pseudoinverse with ``W_fixed`` (the target of ``wpi``). The DAQP baseline
 builds its arrays from the problem inside the timing, as any caller must.
 """
@@ -12,6 +12,7 @@ builds its arrays from the problem inside the timing, as any caller must.
 from __future__ import annotations
 
 import argparse
+from functools import partial
 from time import perf_counter
 
 import daqp
@@ -27,6 +28,13 @@ from .snapshots_bench import is_exact
 
 DAQP_BASELINE = "daqp direct (baseline)"
 NUMPY_BASELINE = "numpy closed form (baseline)"
+PAIRS = {"qp": DAQP_BASELINE, "wpi": NUMPY_BASELINE}  # allocator -> its baseline
+
+
+def _time(call) -> float:
+    start = perf_counter()
+    call()
+    return perf_counter() - start
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,18 +72,24 @@ def run(args: argparse.Namespace) -> dict:
     for problem in problems:
         cost = np.array(tie_break_cost(problem))
         A, b = np.array(problem.A), np.array(problem.b)
+        baselines = {DAQP_BASELINE: partial(_daqp_direct, problem, cost),
+                     NUMPY_BASELINE: partial(numpy_closed_form, A, b, weights)}
         for repetition in range(args.repeat):
-            for name, allocator in allocators.items():
-                allocation = allocator.allocate(problem)
+            # Each baseline runs right beside its allocator, first or second in turn, so
+            # that neither inherits the caches a heavy solver (IPOPT, HiGHS) just evicted
+            # more often than the other.
+            for name in [*PAIRS, *(name for name in allocators if name not in PAIRS)]:
+                baseline = PAIRS.get(name)
+                if name not in allocators:
+                    continue
+                if baseline and repetition % 2:
+                    times[baseline].append(_time(baselines[baseline]))
+                allocation = allocators[name].allocate(problem)
                 times[name].append(allocation.solve_time)
+                if baseline and not repetition % 2:
+                    times[baseline].append(_time(baselines[baseline]))
                 if repetition == 0:
                     results[name].append(allocation)
-            start = perf_counter()
-            _daqp_direct(problem, cost)
-            times[DAQP_BASELINE].append(perf_counter() - start)
-            start = perf_counter()
-            numpy_closed_form(A, b, weights)
-            times[NUMPY_BASELINE].append(perf_counter() - start)
 
     best = []
     for index in range(len(problems)):
