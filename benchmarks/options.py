@@ -144,6 +144,18 @@ def add_problem_set_arguments(parser: argparse.ArgumentParser, repeat: int, what
                         help=f"timed {what} per problem (default {repeat})")
 
 
+def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Mapping[str, Any],
+                           seeds_are: str) -> None:
+    """``--scenarios`` and ``--seeds`` of a sweep, with the defaults of its ``bench.toml``
+    section (``scenarios``, ``seeds``)."""
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma-separated plant scenarios (default "
+                             f"{','.join(defaults['scenarios'])}; see benchmarks/data/bench.toml)")
+    parser.add_argument("--seeds", type=seed_list, default=defaults["seeds"],
+                        help=f"comma-separated {seeds_are} (default "
+                             f"{','.join(map(str, defaults['seeds']))})")
+
+
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--scheduler``, ``--no-progress``, ``--params`` and ``--set``."""
     parser.add_argument("--workers", type=positive_int, default=default_workers(),

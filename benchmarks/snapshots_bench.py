@@ -36,6 +36,7 @@ import numpy as np
 from allocation import Allocation, AllocationProblem, Allocator, Status, make_allocator
 
 from .options import (
+    add_scenario_arguments,
     add_sweep_arguments,
     allocator_names,
     check_params,
@@ -44,7 +45,6 @@ from .options import (
     positive_int,
     scenario_names,
     scenario_overrides,
-    seed_list,
     settings,
 )
 from .report import format_table, percentile
@@ -207,12 +207,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip", default=None, metavar="NAMES",
                         help="comma-separated allocators to leave out, e.g. the slow "
                              "nlp:ipopt,qp:clarabel")
-    parser.add_argument("--scenarios", default=None,
-                        help=f"comma-separated plant scenarios (default "
-                             f"{','.join(s['scenarios'])}; see benchmarks/data/bench.toml)")
-    parser.add_argument("--seeds", type=seed_list, default=s["seeds"],
-                        help=f"comma-separated plant and sampling seeds (default "
-                             f"{','.join(map(str, s['seeds']))})")
+    add_scenario_arguments(parser, s, "plant and sampling seeds")
     parser.add_argument("--count", type=positive_int, default=s["count"],
                         help=f"problems sampled per scenario and seed (default {s['count']})")
     parser.add_argument("--repeat", type=positive_int, default=s["repeat"],

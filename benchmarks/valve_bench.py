@@ -20,13 +20,13 @@ import numpy as np
 
 from .options import (
     FIXED,
+    add_scenario_arguments,
     add_sweep_arguments,
     allocator_names,
     check_params,
     positive_float,
     scenario_names,
     scenario_overrides,
-    seed_list,
     settings,
 )
 from .report import change_table, format_table
@@ -92,12 +92,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"{','.join(v['allocators'])}; 'fixed' is wpi with W_fixed, the "
                              "baseline of the change columns; nlp:ipopt takes about 2 ms a "
                              "step, 2 minutes for 60 s)")
-    parser.add_argument("--scenarios", default=None,
-                        help=f"comma-separated plant scenarios (default "
-                             f"{','.join(v['scenarios'])}; see benchmarks/data/bench.toml)")
-    parser.add_argument("--seeds", type=seed_list, default=v["seeds"],
-                        help=f"comma-separated plant error seeds (default "
-                             f"{','.join(map(str, v['seeds']))})")
+    add_scenario_arguments(parser, v, "plant error seeds")
     parser.add_argument("--duration", type=positive_float, default=v["duration_s"],
                         help=f"run length, s (default {v['duration_s']:g}; at least the "
                              "turn, 24.5 s with the shipped parameters)")
