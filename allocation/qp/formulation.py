@@ -147,24 +147,16 @@ def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray 
     """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
 
     The convention of qpsolvers and DAQP: ``P tau + A^T y + z_box = 0`` with
-    ``z_box > 0`` only at an upper bound and ``< 0`` only at a lower one. Compiled
-    (:func:`~allocation.qp.kkt.certify`): it runs on every ``qp`` call.
+    ``z_box > 0`` only at an upper bound and ``< 0`` only at a lower one. The check is
+    compiled (:func:`~allocation.qp.kkt.certify`; ``qp`` calls its fused variant).
     """
     if tau is None or y is None or tau.shape != (problem.n,):
         return False
     z_box = np.zeros(problem.n) if z_box is None or np.size(z_box) == 0 else z_box
     # Some backends hand back lists: the compiled check wants float arrays.
     y, z_box = np.asarray(y, dtype=float), np.asarray(z_box, dtype=float)
-    return certified_residual(problem, tau, y, z_box, tol) is not None
-
-
-def certified_residual(problem: AllocationProblem, tau: np.ndarray, y: np.ndarray,
-                       z_box: np.ndarray, tol: float = CERTIFICATE_TOL) -> float | None:
-    """:func:`certified` and, if so, ``problem.residual(tau)`` in one compiled pass (else
-    None)."""
-    residual = certify(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
-                       problem.lower, problem.upper, tol, tol * problem.bound_scale)
-    return None if residual < 0.0 else residual
+    return certify(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
+                   problem.lower, problem.upper, tol, tol * problem.bound_scale) >= 0.0
 
 
 def is_solution(problem: AllocationProblem, tau: np.ndarray | None) -> bool:

@@ -40,8 +40,9 @@ def certify(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray, y: 
         row = -b[p]
         for i in range(n):
             row += A[p, i] * tau[i]
-        if not abs(row) <= worst:  # also catches NaN
-            worst = abs(row) if abs(row) == abs(row) else np.inf
+        if row != row:  # NaN: no demand is met
+            return np.inf
+        worst = max(worst, abs(row))
     return worst
 
 
