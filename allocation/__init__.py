@@ -6,18 +6,30 @@
 [1.0, 1.0]
 """
 
-from .base import Allocator, Outcome, bounded_least_squares, fallback_tau
-from .problem import AllocationProblem
+from .base import (
+    Allocator,
+    AllocatorTags,
+    Outcome,
+    SolverFailure,
+    bounded_least_squares,
+    fallback_tau,
+    set_strict,
+    strict_mode,
+)
+from .problem import ActuatorSet, AllocationProblem
 from .registry import available_allocators, make_allocator, register_allocator
 from .result import Allocation, Status
 from .settings import w_fixed
 from .wpi import WeightedPseudoinverse, validate_weights, weighted_pseudoinverse
 
 __all__ = [
+    "ActuatorSet",
     "Allocation",
     "AllocationProblem",
     "Allocator",
+    "AllocatorTags",
     "Outcome",
+    "SolverFailure",
     "Status",
     "WeightedPseudoinverse",
     "available_allocators",
@@ -25,6 +37,8 @@ __all__ = [
     "fallback_tau",
     "make_allocator",
     "register_allocator",
+    "set_strict",
+    "strict_mode",
     "validate_weights",
     "w_fixed",
     "weighted_pseudoinverse",

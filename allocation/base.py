@@ -1,16 +1,27 @@
 """The allocator interface that every method honours.
 
-An allocator is an object with a ``name`` and ``allocate(problem, warm_start=None)``
-returning an :class:`~allocation.result.Allocation`. Subclasses implement
-``_solve``; :meth:`Allocator.allocate` times the call, turns any exception or
-non-finite answer into status FAILED with the documented fallback, and fills in the
-objective, residual and bound violation, so no allocator can hand a controller NaN.
+An allocator is an object with a ``name``, capability ``tags`` and
+``allocate(problem, warm_start=None)`` returning an :class:`~allocation.result.Allocation`.
+Subclasses implement ``_solve``; :meth:`Allocator.allocate` validates the call, times
+it, turns a solver failure or a non-finite answer into status FAILED with the
+documented fallback, checks the claimed status against the result (a success that
+misses the demand is FAILED, one that breaks a bound is BOUNDS_VIOLATED), and fills in
+the objective, residual and bound violation, so no allocator can hand a controller NaN
+or an untrue success.
+
+Strict mode (:func:`strict_mode`; the environment variable ``UVMS_ALLOCATION_STRICT=1``
+or :func:`set_strict`): exceptions inside ``_solve`` that are not solver or numerical
+failures (a ``TypeError``, ``IndexError``, ``KeyError``, ... : a bug) are re-raised
+instead of becoming FAILED. The tests run in strict mode; production keeps the
+catch-all, so that a controller always gets a finite ``tau``.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from time import perf_counter
 from typing import Any, NamedTuple
 
@@ -20,6 +31,54 @@ from scipy.optimize import lsq_linear
 from .problem import AllocationProblem
 from .result import Allocation, Status
 from .settings import BOUND_TOL, RESIDUAL_TOL
+
+
+class SolverFailure(RuntimeError):
+    """A solver or numerical failure inside an allocator (reported as FAILED)."""
+
+
+#: Exceptions that are solver or numerical failures, never re-raised by strict mode.
+#: CasADi reports IPOPT's failures as RuntimeError.
+NUMERICAL_ERRORS = (np.linalg.LinAlgError, ArithmeticError, RuntimeError, MemoryError)
+
+_strict: bool | None = None
+
+
+def strict_mode() -> bool:
+    """Whether allocators re-raise programming errors (see the module docs)."""
+    if _strict is not None:
+        return _strict
+    return os.environ.get("UVMS_ALLOCATION_STRICT", "") not in ("", "0")
+
+
+def set_strict(strict: bool | None) -> None:
+    """Turn strict mode on or off for this process; None defers to the environment."""
+    global _strict
+    _strict = strict
+
+
+@dataclass(frozen=True)
+class AllocatorTags:
+    """What an allocator is, for benchmarks, models and tests to read (never its name).
+
+    Attributes
+    ----------
+    exact : bool
+        Its OPTIMAL results are optima of the problem as given, certified.
+    searching : bool
+        ``allocate`` searches and ``reallocate`` reuses what the search found.
+    respects_bounds : bool
+        It never returns a success or INFEASIBLE ``tau`` outside the bounds; a
+        bound-blind method (False) reports such results as BOUNDS_VIOLATED.
+    takes_actuator_model : bool
+        It accepts an ``actuator_model`` option
+        (:class:`~allocation.actuators.ActuatorModel`).
+    """
+
+    exact: bool = False
+    searching: bool = False
+    respects_bounds: bool = True
+    takes_actuator_model: bool = False
 
 
 class Outcome(NamedTuple):
@@ -47,36 +106,54 @@ def within_bounds(problem: AllocationProblem, violation: float) -> bool:
 
 
 def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
-    """Stage one of the two-stage fallback: ``argmin ||A tau - b||`` over the bounds.
+    """Stage one of the two-stage fallback: ``argmin ||A tau - b||_2`` over the bounds.
 
-    Uses :func:`scipy.optimize.lsq_linear` (BVLS, an exact active-set method for small
-    dense problems). Finite for any valid problem; with infinite bounds BVLS is given
-    the least-squares solution's scale instead of infinity.
+    Dead actuators (``lower == upper``) are held at their value and zero columns at the
+    point of their box nearest 0; the rest goes to :func:`scipy.optimize.lsq_linear`
+    (BVLS, an exact active-set method for small dense problems) with unit-norm columns
+    (an exact change of variables that keeps BVLS's tolerances meaningful when column
+    scales differ by many decades). Finite for any valid problem; inside the bounds.
     """
     lower, upper = problem.lower, problem.upper
     if not problem.has_bounds:
         return np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-    result = lsq_linear(problem.A, problem.b, bounds=(lower, upper), method="bvls",
+    A = problem.A
+    norms = np.sqrt(np.einsum("ij,ij->j", A, A))
+    tau = np.clip(np.zeros(problem.n), lower, upper)
+    free = ~problem.fixed & (norms > 0)
+    tau[problem.fixed] = lower[problem.fixed]
+    if not free.any():
+        return tau
+    demand = problem.b - A[:, ~free] @ tau[~free]
+    scale = norms[free]
+    result = lsq_linear(A[:, free] / scale, demand,
+                        bounds=(lower[free] * scale, upper[free] * scale), method="bvls",
                         tol=1e-14, lsq_solver="exact")
-    return np.clip(result.x, lower, upper)
+    tau[free] = np.clip(result.x / scale, lower[free], upper[free])
+    return tau
 
 
-def fallback_tau(problem: AllocationProblem) -> np.ndarray:
-    """The documented fallback of a failed allocation.
+def fallback_tau(problem: AllocationProblem) -> tuple[np.ndarray, str]:
+    """The documented fallback of a failed allocation, and its name for ``info``.
 
-    The bounded least-squares solution (:func:`bounded_least_squares`): it meets the
-    demand whenever the demand is reachable and stays within the bounds; it ignores
-    the cost. If even that raises, the minimum-norm least-squares solution clipped to
-    the bounds; if that is not finite, zeros clipped to the bounds.
+    ``"bounded least squares"`` (:func:`bounded_least_squares`): it meets the demand
+    whenever the demand is reachable and stays within the bounds; it ignores the cost.
+    If that raises or is not finite: ``"clipped least squares"`` (the minimum-norm
+    least-squares solution clipped to the bounds); if that is not finite either:
+    ``"zeros clipped to the bounds"``.
     """
-    for candidate in (bounded_least_squares, _clipped_lstsq):
+    for name, candidate in (("bounded least squares", bounded_least_squares),
+                            ("clipped least squares", _clipped_lstsq)):
         try:
             tau = candidate(problem)
-        except Exception:
+        except NUMERICAL_ERRORS + (ValueError,):
+            if strict_mode():
+                raise
             continue
         if np.all(np.isfinite(tau)):
-            return tau
-    return np.clip(np.zeros(problem.n), problem.lower, problem.upper)
+            return tau, name
+    return np.clip(np.zeros(problem.n), problem.lower, problem.upper), \
+        "zeros clipped to the bounds"
 
 
 def _clipped_lstsq(problem: AllocationProblem) -> np.ndarray:
@@ -84,16 +161,36 @@ def _clipped_lstsq(problem: AllocationProblem) -> np.ndarray:
     return np.clip(tau, problem.lower, problem.upper)
 
 
+def failed(problem: AllocationProblem, info: dict, error: str) -> Outcome:
+    """A FAILED outcome with the fallback ``tau`` and its name in ``info``."""
+    tau, name = fallback_tau(problem)
+    info.update(error=error, fallback=name)
+    return Outcome(tau, Status.FAILED, info)
+
+
+def _check_call(problem, warm_start, n_expected: int | None = None) -> None:
+    if not isinstance(problem, AllocationProblem):
+        raise ValueError(f"problem must be an AllocationProblem, got {type(problem).__name__}")
+    if warm_start is not None:
+        shape = np.shape(warm_start)
+        if shape != (problem.n,):
+            raise ValueError(f"warm_start must have shape ({problem.n},), got {shape}")
+        if not np.all(np.isfinite(warm_start)):
+            raise ValueError("warm_start must be finite (found NaN or inf)")
+
+
 class Allocator(ABC):
     """Base class of every allocator.
 
-    Subclasses set ``name`` and implement ``_solve(problem, warm_start) -> Outcome``;
-    searching allocators also override ``_solve_reusing`` (what :meth:`reallocate`
-    runs). Both may raise: :meth:`allocate` reports that as FAILED with
-    :func:`fallback_tau`, never as an exception.
+    Subclasses set ``name`` and ``tags`` and implement
+    ``_solve(problem, warm_start) -> Outcome``; searching allocators also override
+    ``_solve_reusing`` (what :meth:`reallocate` runs). Both may raise:
+    :meth:`allocate` reports a solver failure as FAILED with :func:`fallback_tau`,
+    never as an exception (programming errors are re-raised in :func:`strict_mode`).
     """
 
     name: str = "allocator"
+    tags: AllocatorTags = AllocatorTags()
 
     def allocate(self, problem: AllocationProblem,
                  warm_start: np.ndarray | None = None) -> Allocation:
@@ -108,7 +205,14 @@ class Allocator(ABC):
         Returns
         -------
         Allocation
-            Always finite ``tau``; ``solve_time`` is the wall clock of this call.
+            Always finite ``tau``; ``solve_time`` is the wall clock of this call; the
+            status is checked against ``tau`` (see :class:`~allocation.result.Status`).
+
+        Raises
+        ------
+        ValueError
+            If ``problem`` is not an :class:`AllocationProblem` or ``warm_start`` has
+            the wrong shape or is not finite.
         """
         return self._timed(self._solve, problem, warm_start)
 
@@ -125,11 +229,12 @@ class Allocator(ABC):
     def _timed(self, solve, problem: AllocationProblem,
                warm_start: np.ndarray | None) -> Allocation:
         start = perf_counter()
+        _check_call(problem, warm_start)
         try:
             outcome = solve(problem, warm_start)
             tau = outcome.tau
-            if tau.shape != (problem.n,):
-                raise ValueError(f"{self.name} returned tau of shape {tau.shape}")
+            if not isinstance(tau, np.ndarray) or tau.shape != (problem.n,):
+                raise SolverFailure(f"{self.name} returned tau of shape {np.shape(tau)}")
             residual = outcome.residual
             if residual is None:
                 residual = problem.residual(tau)
@@ -138,19 +243,33 @@ class Allocator(ABC):
             if not math.isfinite(residual):
                 raise FloatingPointError(f"{self.name} returned a non-finite tau")
         except Exception as exc:  # reported as a status, by contract
-            outcome = Outcome(fallback_tau(problem), Status.FAILED,
-                              {"solver": self.name, "error": f"{type(exc).__name__}: {exc}",
-                               "fallback": "bounded least squares"})
+            if strict_mode() and not isinstance(exc, NUMERICAL_ERRORS):
+                raise
+            outcome = failed(problem, {"solver": self.name},
+                             f"{type(exc).__name__}: {exc}")
             tau = outcome.tau
             residual = problem.residual(tau)
         violation = outcome.bound_violation
         if violation is None:
             violation = problem.bound_violation(tau)
+        status = outcome.status
+        info = outcome.info
+        if status is Status.OPTIMAL or status is Status.SUBOPTIMAL:
+            # The claim is checked against the result: a controller acts on it.
+            if not demand_met(problem, residual):
+                outcome = failed(problem, info, f"{self.name} claimed {status.value} with "
+                                 f"demand residual {residual:.3g}")
+                tau, status = outcome.tau, Status.FAILED
+                residual = problem.residual(tau)
+                violation = problem.bound_violation(tau)
+                outcome = outcome._replace(objective=None)
+            elif not within_bounds(problem, violation):
+                status = Status.BOUNDS_VIOLATED
         objective = outcome.objective
         if objective is None:
             objective = problem.objective(tau)
-        return Allocation(tau, outcome.status, objective, residual, violation,
-                          perf_counter() - start, outcome.info)
+        return Allocation(tau, status, objective, residual, violation,
+                          perf_counter() - start, info)
 
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:

@@ -25,7 +25,7 @@ import numpy as np
 from .actuators import ActuatorModel
 from .base import Allocator, Outcome
 from .problem import AllocationProblem
-from .qp.formulation import is_solution, optimal, polish, recover, row_reduced, tie_break_cost
+from .qp.formulation import is_feasible, optimal, polish, recover, row_reduced, tie_break_cost
 from .result import Status
 from .settings import solver_settings
 
@@ -152,18 +152,26 @@ class NlpAllocator(Allocator):
         # full-row-rank problem (when b is consistent; otherwise recovery sorts it out).
         reduced = row_reduced(problem)
         tau, info = solve(problem if reduced is None else reduced)
-        outcome = optimal(problem, tau, info)
+        y = info.pop("y", None)
+        if self.actuator_model is None:
+            outcome = optimal(problem, tau, info, None if reduced is not None else y)
+        else:
+            # The thruster-level NLP is not the QP the duality certificate is written
+            # for: OPTIMAL is IPOPT's KKT point (tol 1e-12) that meets the demand and
+            # the bounds, a local optimum of the nonlinear model (documented).
+            outcome = Outcome(tau, Status.OPTIMAL, info) if is_feasible(problem, tau) else None
         if outcome is not None:
             return self._done(outcome)
         if self.actuator_model is None:
-            return self._done(recover(problem, solve, info))
+            return self._done(recover(problem, solve, info,
+                                      tau if is_feasible(problem, tau) else None))
         tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
         if tau_1 is None:
             raise RuntimeError(f"IPOPT failed on both stages: {info_1.get('return_status')}")
         commands_1 = info_1["commands"]
         reachable = problem.with_demand(problem.A @ tau_1)
         tau_2, info_2 = solve(reachable)
-        if is_solution(reachable, tau_2):
+        if is_feasible(reachable, tau_2):
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
             return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2))
         info_1.update(stage="two-stage", stage_two="failed, least residual kept",
@@ -213,6 +221,7 @@ class NlpAllocator(Allocator):
             info["commands"] = x[free.size:]
         tau = np.asarray(built.tau_of(x, p), dtype=float).ravel()
         if model is None and stage == "least_cost":
+            info["y"] = np.asarray(result["lam_g"], dtype=float).ravel()[:problem.m]
             # IPOPT stops inside the relaxed bounds; the active-set polish makes the
             # result exact (and works from an early stop as well).
             polished = polish(problem, tau)

@@ -1,21 +1,28 @@
-"""The allocation problem every allocator solves.
+"""The allocation problem every allocator solves, split as a controller uses it.
 
     minimise    sum_i cost_i * tau_i**2
     subject to  A @ tau = b
                 lower <= tau <= upper
 
-``A`` is ``(m, n)`` (``m`` demanded generalized forces, ``n`` actuators), ``b`` is
-``(m,)``, ``cost``, ``lower`` and ``upper`` are ``(n,)``. In the UVMS, ``A`` is the
-transposed constraint Jacobian ``Gamma^T`` and ``b`` the controller's demand ``u``.
+* :class:`ActuatorSet`: what a controller sets once (names, ``cost``, box limits),
+  validated once, read-only, with the scales every tolerance uses.
+* :class:`AllocationProblem`: one control step: the actuator set plus ``A`` (``(m, n)``),
+  ``b`` (``(m,)``) and, for faults and rate limits, per-step bounds (by default the
+  set's). Making the next step's problem (:meth:`AllocationProblem.updated` or
+  :meth:`ActuatorSet.problem`) validates only what changed.
+
+``n`` actuators, ``m`` demanded generalized forces. In the UVMS ``A`` is the transposed
+constraint Jacobian ``Gamma^T`` and ``b`` the controller's demand ``u``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
+
+from .settings import TIE_BREAK_WEIGHT
 
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
@@ -31,73 +38,92 @@ def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
     return array
 
 
-@dataclass(frozen=True, eq=False)
-class AllocationProblem:
-    """One allocation problem, validated on construction and read-only afterwards.
+def _bound(value, name: str, n: int, default: float) -> np.ndarray:
+    if value is None:
+        array = np.full(n, default)
+        array.setflags(write=False)
+        return array
+    array = _as_float_array(value, name, 1)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
+    return array
+
+
+def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
+    lower = _bound(lower, "lower", n, -np.inf)
+    upper = _bound(upper, "upper", n, np.inf)
+    # max/min return NaN if there is one, and NaN fails every comparison.
+    if not (lower.max() < np.inf and upper.min() > -np.inf and (lower <= upper).all()):
+        for name, array in (("lower", lower), ("upper", upper)):
+            if np.isnan(array).any():
+                raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
+        if np.any(lower > upper):
+            raise ValueError(f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
+        raise ValueError("lower may not be +inf and upper may not be -inf")
+    return lower, upper
+
+
+def _bound_scale(lower: np.ndarray, upper: np.ndarray) -> float:
+    bounds = np.abs(np.concatenate([lower, upper]))
+    bounds = bounds[np.isfinite(bounds)]
+    return max(1.0, float(bounds.max())) if bounds.size else 1.0
+
+
+class ActuatorSet:
+    """The constants of an allocation: one entry per actuator, validated once.
 
     Parameters
     ----------
-    A : array_like, shape (m, n)
-        Map from actuator efforts to the demanded generalized forces. Finite.
-    b : array_like, shape (m,)
-        Demand (N, N m, mixed units as the rows of ``A``). Finite.
     cost : array_like, shape (n,)
-        Non-negative, finite cost per actuator. Zeros are allowed (the paper gives
-        the vehicle's components no cost); exact solvers then break ties as
-        documented in :mod:`allocation.qp`.
+        Non-negative, finite cost per actuator (``sum cost_i tau_i^2`` is minimised).
+        Zeros are allowed (the paper gives the vehicle's components no cost): exact
+        allocators then return, among the optima, the one of least squared zero-cost
+        effort (:mod:`allocation.qp.formulation`).
     lower, upper : array_like, shape (n,), optional
-        Bounds on ``tau``; ``-inf`` / ``+inf`` (the default) for none. NaN is refused.
+        Box limits of ``tau`` (units of each actuator: N, N m, or a normalised
+        command); ``-inf`` / ``+inf`` (the default) for none. ``lower == upper`` is a
+        dead (fixed) actuator.
     names : sequence of str, optional
-        Unique actuator names, one per column of ``A``.
+        Unique actuator names.
 
     Raises
     ------
     ValueError
-        Naming the offending argument: wrong shape, NaN or inf where not allowed,
-        negative cost, ``lower > upper``, duplicate or wrongly counted names.
+        Naming the argument: wrong shape, NaN or inf where not allowed, negative cost,
+        ``lower > upper``, duplicate or wrongly counted names.
+
+    Attributes
+    ----------
+    n : int
+    cost, lower, upper : ndarray, shape (n,), read-only
+    names : tuple of str or None
+    cost_scale : float
+        ``max(cost)`` (0 when every cost is 0): the scale of the objective.
+    bound_scale : float
+        ``max(1, largest finite |bound|)``: the scale of the bound tolerance.
+    has_bounds : bool
+        Whether any bound is finite.
+    fixed : ndarray of bool, shape (n,)
+        Dead actuators, ``lower == upper``.
+    tie_break_cost : ndarray, shape (n,), read-only
+        The strictly positive cost exact solvers minimise first: ``cost`` where it is
+        positive, ``tie_break.relative_weight * max(cost)`` (1 if every cost is 0) where
+        it is zero (:mod:`allocation.qp.formulation` says when a finer one is used).
     """
 
-    A: np.ndarray
-    b: np.ndarray
-    cost: np.ndarray
-    lower: np.ndarray | None = None
-    upper: np.ndarray | None = None
-    names: tuple[str, ...] | None = None
-    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    __slots__ = ("bound_scale", "cost", "cost_scale", "fixed", "has_bounds", "lower", "n",
+                 "names", "tie_break_cost", "upper")
 
-    def __post_init__(self) -> None:
-        # Built every control step: a few numpy reductions decide that all is well, and
-        # the slower search for *what* is wrong runs only once one of them has failed.
-        A = _as_float_array(self.A, "A", 2)
-        m, n = A.shape
-        if m == 0 or n == 0:
-            raise ValueError(f"A must have at least one row and one column, got {A.shape}")
-        b = _as_float_array(self.b, "b", 1)
-        cost = _as_float_array(self.cost, "cost", 1)
-        if b.shape != (m,):
-            raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
-        if cost.shape != (n,):
-            raise ValueError(f"cost must have shape ({n},) to match A {A.shape}, got {cost.shape}")
-        # NaN and inf propagate into a sum (a finite sum that overflows only costs the
-        # detailed check).
-        if not math.isfinite(A.sum() + b.sum() + cost.sum()):
-            for name, array in (("A", A), ("b", b), ("cost", cost)):
-                if not np.isfinite(array).all():
-                    raise ValueError(f"{name} must be finite (found NaN or inf)")
+    def __init__(self, cost, lower=None, upper=None, names: Sequence[str] | None = None) -> None:
+        cost = _as_float_array(cost, "cost", 1)
+        n = cost.shape[0]
+        if n == 0:
+            raise ValueError("cost must have at least one entry (one per actuator)")
+        if not math.isfinite(cost.sum()) and not np.isfinite(cost).all():
+            raise ValueError("cost must be finite (found NaN or inf)")
         if cost.min() < 0:
             raise ValueError(f"cost must be >= 0, negative at indices {np.flatnonzero(cost < 0)}")
-        lower = self._bound(self.lower, "lower", n, -np.inf)
-        upper = self._bound(self.upper, "upper", n, np.inf)
-        # max/min return NaN if there is one, and NaN fails every comparison.
-        if not (lower.max() < np.inf and upper.min() > -np.inf and (lower <= upper).all()):
-            for name, array in (("lower", lower), ("upper", upper)):
-                if np.isnan(array).any():
-                    raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
-            if np.any(lower > upper):
-                raise ValueError(
-                    f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
-            raise ValueError("lower may not be +inf and upper may not be -inf")
-        names = self.names
+        lower, upper = _validated_bounds(lower, upper, n)
         if isinstance(names, str):
             raise ValueError(f"names must be a sequence of strings, got the string {names!r}")
         if names is not None:
@@ -106,20 +132,121 @@ class AllocationProblem:
                 raise ValueError(f"names must have {n} entries, got {len(names)}")
             if len(set(names)) != n:
                 raise ValueError(f"names must be unique, got {names}")
-        for attribute, value in (("A", A), ("b", b), ("cost", cost), ("lower", lower),
-                                 ("upper", upper), ("names", names)):
+        fixed = lower == upper
+        fixed.setflags(write=False)
+        top = float(cost.max())
+        tie_break = np.where(cost > 0, cost, TIE_BREAK_WEIGHT * (top if top > 0 else 1.0))
+        tie_break.setflags(write=False)
+        for attribute, value in (("n", n), ("cost", cost), ("lower", lower), ("upper", upper),
+                                 ("names", names), ("fixed", fixed),
+                                 ("cost_scale", top), ("tie_break_cost", tie_break),
+                                 ("bound_scale", _bound_scale(lower, upper)),
+                                 ("has_bounds", bool(np.isfinite(lower).any()
+                                                     or np.isfinite(upper).any()))):
             object.__setattr__(self, attribute, value)
 
-    @staticmethod
-    def _bound(value, name: str, n: int, default: float) -> np.ndarray:
-        if value is None:
-            array = np.full(n, default)
-            array.setflags(write=False)
-            return array
-        array = _as_float_array(value, name, 1)
-        if array.shape != (n,):
-            raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
-        return array
+    def __setattr__(self, name, value):
+        raise AttributeError(f"ActuatorSet is read-only (tried to set {name!r})")
+
+    def problem(self, A, b, lower=None, upper=None) -> AllocationProblem:
+        """The allocation problem of one step: these actuators, ``A`` ``(m, n)``, ``b``
+        ``(m,)`` and optional per-step bounds (default this set's)."""
+        return AllocationProblem(A, b, actuators=self, lower=lower, upper=upper)
+
+    def __repr__(self) -> str:
+        return f"ActuatorSet(n={self.n}, names={self.names})"
+
+
+class AllocationProblem:
+    """One allocation problem (one control step), validated on construction, read-only.
+
+    Either ``AllocationProblem(A, b, cost, lower, upper, names)`` (a one-off problem:
+    the actuator set is made from ``cost``, ``lower``, ``upper``, ``names``), or
+    ``AllocationProblem(A, b, actuators=actuator_set, lower=..., upper=...)`` where
+    ``lower`` / ``upper`` are per-step bounds (faults, rate limits; default the set's).
+
+    Parameters
+    ----------
+    A : array_like, shape (m, n)
+        Map from actuator efforts to the demanded generalized forces. Finite.
+    b : array_like, shape (m,)
+        Demand (units of the rows of ``A``). Finite.
+    cost, lower, upper, names
+        As :class:`ActuatorSet`; with ``actuators`` only ``lower`` and ``upper`` may be
+        given (the step's bounds).
+    actuators : ActuatorSet, optional
+
+    Raises
+    ------
+    ValueError
+        Naming the offending argument.
+    """
+
+    __slots__ = ("A", "_bound_scale", "_demand_scale", "_has_bounds", "actuators", "b",
+                 "lower", "upper")
+
+    def __init__(self, A, b, cost=None, lower=None, upper=None,
+                 names: Sequence[str] | None = None, *,
+                 actuators: ActuatorSet | None = None) -> None:
+        A = _as_float_array(A, "A", 2)
+        m, n = A.shape
+        if m == 0 or n == 0:
+            raise ValueError(f"A must have at least one row and one column, got {A.shape}")
+        if actuators is None:
+            if cost is None:
+                raise ValueError("cost is required (or give an ActuatorSet as actuators)")
+            if np.shape(cost) != (n,) and np.ndim(cost) == 1:
+                raise ValueError(f"cost must have shape ({n},) to match A {A.shape}, "
+                                 f"got {np.shape(cost)}")
+            actuators = ActuatorSet(cost, lower, upper, names)
+            lower = upper = None
+        elif not isinstance(actuators, ActuatorSet):
+            raise ValueError(f"actuators must be an ActuatorSet, got {type(actuators).__name__}")
+        elif cost is not None or names is not None:
+            raise ValueError("with actuators, cost and names come from the ActuatorSet")
+        if n != actuators.n:
+            raise ValueError(f"A must have {actuators.n} columns (one per actuator), "
+                             f"got shape {A.shape}")
+        b = _as_float_array(b, "b", 1)
+        if b.shape != (m,):
+            raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
+        _check_finite(A, b)
+        self._set(actuators, A, b, lower, upper)
+
+    def _set(self, actuators: ActuatorSet, A: np.ndarray, b: np.ndarray, lower, upper) -> None:
+        setter = object.__setattr__
+        setter(self, "actuators", actuators)
+        setter(self, "A", A)
+        setter(self, "b", b)
+        if lower is None and upper is None:
+            setter(self, "lower", actuators.lower)
+            setter(self, "upper", actuators.upper)
+            setter(self, "_bound_scale", actuators.bound_scale)
+            setter(self, "_has_bounds", actuators.has_bounds)
+        else:
+            lower, upper = _validated_bounds(actuators.lower if lower is None else lower,
+                                             actuators.upper if upper is None else upper,
+                                             actuators.n)
+            setter(self, "lower", lower)
+            setter(self, "upper", upper)
+            setter(self, "_bound_scale", None)
+            setter(self, "_has_bounds", None)
+        setter(self, "_demand_scale", None)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"AllocationProblem is read-only (tried to set {name!r})")
+
+    # -- the actuator set's constants ----------------------------------------------------
+
+    @property
+    def cost(self) -> np.ndarray:
+        """``(n,)`` cost per actuator (the actuator set's)."""
+        return self.actuators.cost
+
+    @property
+    def names(self) -> tuple[str, ...] | None:
+        """Actuator names (the actuator set's)."""
+        return self.actuators.names
 
     @property
     def n(self) -> int:
@@ -133,12 +260,20 @@ class AllocationProblem:
 
     @property
     def has_bounds(self) -> bool:
-        """Whether any component of ``tau`` has a finite bound."""
-        cached = self._cache.get("has_bounds")
-        if cached is None:
-            cached = bool(np.isfinite(self.lower).any() or np.isfinite(self.upper).any())
-            self._cache["has_bounds"] = cached
-        return cached
+        """Whether any component of ``tau`` has a finite bound this step."""
+        if self._has_bounds is None:
+            object.__setattr__(self, "_has_bounds", bool(np.isfinite(self.lower).any()
+                                                         or np.isfinite(self.upper).any()))
+        return self._has_bounds
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """``(n,)`` bool: actuators held at one value this step (``lower == upper``)."""
+        if self.lower is self.actuators.lower and self.upper is self.actuators.upper:
+            return self.actuators.fixed
+        return self.lower == self.upper
+
+    # -- measures of a tau ---------------------------------------------------------------
 
     def objective(self, tau: np.ndarray) -> float:
         """The unregularised cost ``sum_i cost_i * tau_i**2``."""
@@ -155,33 +290,33 @@ class AllocationProblem:
     @property
     def demand_scale(self) -> float:
         """``max(1, max |b|)``: the scale of the demand tolerance."""
-        cached = self._cache.get("demand_scale")
-        if cached is None:
-            cached = self._cache["demand_scale"] = max(1.0, float(np.abs(self.b).max()))
-        return cached
+        if self._demand_scale is None:
+            object.__setattr__(self, "_demand_scale", max(1.0, float(np.abs(self.b).max())))
+        return self._demand_scale
 
     @property
     def bound_scale(self) -> float:
         """``max(1, largest finite |bound|)``: the scale of the bound tolerance."""
-        cached = self._cache.get("bound_scale")
-        if cached is None:
-            bounds = np.concatenate([self.lower, self.upper])
-            bounds = np.abs(bounds[np.isfinite(bounds)])
-            cached = max(1.0, float(bounds.max())) if bounds.size else 1.0
-            self._cache["bound_scale"] = cached
-        return cached
+        if self._bound_scale is None:
+            object.__setattr__(self, "_bound_scale", _bound_scale(self.lower, self.upper))
+        return self._bound_scale
+
+    # -- the next step -------------------------------------------------------------------
 
     def with_demand(self, b: Sequence[float] | np.ndarray) -> AllocationProblem:
         """The same problem with another demand ``b`` (shape ``(m,)``)."""
         return self.updated(b=b)
 
     def updated(self, A: np.ndarray | None = None,
-                b: Sequence[float] | np.ndarray | None = None) -> AllocationProblem:
-        """This problem with ``A`` and/or ``b`` replaced, for the next control step.
+                b: Sequence[float] | np.ndarray | None = None,
+                lower: np.ndarray | None = None,
+                upper: np.ndarray | None = None) -> AllocationProblem:
+        """This problem with ``A``, ``b`` and/or this step's bounds replaced.
 
-        Cost, bounds and names are shared (they were validated once); only the new
-        ``A`` (same shape) and ``b`` are checked, so this is several times cheaper than
-        the constructor. Raises ValueError, naming the argument, as the constructor does.
+        The actuator set is shared (validated once); only the new ``A`` (same shape),
+        ``b`` and bounds are checked, so this is several times cheaper than the
+        constructor. Bounds not given are this problem's. Raises ValueError naming the
+        argument, as the constructor does.
         """
         new_A = self.A if A is None else _as_float_array(A, "A", 2)
         new_b = self.b if b is None else _as_float_array(b, "b", 1)
@@ -189,18 +324,28 @@ class AllocationProblem:
             raise ValueError(f"A must keep shape {self.A.shape}, got {new_A.shape}")
         if new_b.shape != self.b.shape:
             raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
-        if not math.isfinite(new_A.sum() + new_b.sum()):
-            # A sum of finite entries can overflow: only a non-finite entry is an error.
-            for name, array in (("A", new_A), ("b", new_b)):
-                if not np.isfinite(array).all():
-                    raise ValueError(f"{name} must be finite (found NaN or inf)")
+        if A is not None or b is not None:
+            _check_finite(new_A, new_b)
         problem = object.__new__(AllocationProblem)
-        for attribute, value in (("A", new_A), ("b", new_b), ("cost", self.cost),
-                                 ("lower", self.lower), ("upper", self.upper),
-                                 ("names", self.names), ("_cache", {})):
-            object.__setattr__(problem, attribute, value)
-        if "tie_break_cost" in self._cache:  # depends on the cost only
-            problem._cache["tie_break_cost"] = self._cache["tie_break_cost"]
-        if "bound_scale" in self._cache:
-            problem._cache["bound_scale"] = self._cache["bound_scale"]
+        if lower is None and upper is None:
+            problem._set(self.actuators, new_A, new_b, None, None)
+            if self.lower is not self.actuators.lower or self.upper is not self.actuators.upper:
+                for name in ("lower", "upper", "_bound_scale", "_has_bounds"):
+                    object.__setattr__(problem, name, getattr(self, name))
+        else:
+            problem._set(self.actuators, new_A, new_b,
+                         self.lower if lower is None else lower,
+                         self.upper if upper is None else upper)
         return problem
+
+    def __repr__(self) -> str:
+        return f"AllocationProblem(m={self.m}, n={self.n})"
+
+
+def _check_finite(A: np.ndarray, b: np.ndarray) -> None:
+    # NaN and inf propagate into a sum; a sum of finite entries that overflows only costs
+    # the detailed check.
+    if not math.isfinite(A.sum() + b.sum()):
+        for name, array in (("A", A), ("b", b)):
+            if not np.isfinite(array).all():
+                raise ValueError(f"{name} must be finite (found NaN or inf)")

@@ -10,23 +10,38 @@ import numpy as np
 
 
 class Status(enum.Enum):
-    """How an allocation ended.
+    """How an allocation ended: a promise a controller can act on.
+
+    Every status is checked by :meth:`allocation.base.Allocator.allocate` against the
+    result itself (the demand residual and the bound excess, to the tolerances of
+    ``data/defaults.toml``), whatever the solver said.
 
     OPTIMAL
-        Meets ``A tau = b`` and the bounds, and optimality is proven by the solver.
+        Meets ``A tau = b`` and the bounds, and optimality within 1e-6 (relative
+        objective gap) is proven here by a dual certificate. Send ``tau``.
     SUBOPTIMAL
-        Meets ``A tau = b`` but optimality is not proven (pseudoinverse methods, the
-        Taguchi search). Bounds may be broken: see ``bound_violation``.
+        Meets ``A tau = b`` and the bounds; optimality is not proven (pseudoinverse
+        methods within bounds, the Taguchi search, an exact solver whose result could
+        not be certified: ``info["uncertified"]`` says why). Send ``tau``.
+    BOUNDS_VIOLATED
+        Meets ``A tau = b`` but leaves ``[lower, upper]`` by more than the tolerance
+        (bound-blind methods: ``wpi``, ``taguchi``). Do not send ``tau`` unchanged:
+        the actuators will saturate and the demand will not be met; clip it (and
+        expect the demand error) or use a bound-respecting allocator.
     INFEASIBLE
         The demand is unreachable within the bounds; ``tau`` is the best effort
-        (least ``||A tau - b||`` within bounds, then least cost among those).
+        (least ``||A tau - b||`` within bounds, then least cost among those), inside
+        the bounds. Send ``tau`` and treat the controller as saturated (anti-windup):
+        ``info["least_residual"]`` is the demand error left.
     FAILED
-        The solver failed or raised; ``tau`` is the documented finite fallback
-        (see :func:`allocation.base.fallback_tau`) and ``info["error"]`` says why.
+        The solver failed; ``tau`` is the finite fallback named in
+        ``info["fallback"]`` (within the bounds) and ``info["error"]`` says why. Send
+        ``tau`` if nothing better is at hand, log the error.
     """
 
     OPTIMAL = "optimal"
     SUBOPTIMAL = "suboptimal"
+    BOUNDS_VIOLATED = "bounds_violated"
     INFEASIBLE = "infeasible"
     FAILED = "failed"
 
@@ -62,5 +77,5 @@ class Allocation:
 
     @property
     def success(self) -> bool:
-        """True for OPTIMAL and SUBOPTIMAL: the demand is met."""
+        """True for OPTIMAL and SUBOPTIMAL: the demand is met within the bounds."""
         return self.status in (Status.OPTIMAL, Status.SUBOPTIMAL)

@@ -8,7 +8,11 @@ import numpy as np
 from hypothesis import settings
 from hypothesis import strategies as st
 
-from allocation import AllocationProblem
+from allocation import AllocationProblem, set_strict
+
+# Strict mode: a programming error inside an allocator fails the test instead of
+# becoming status FAILED (allocation.base).
+set_strict(True)
 
 # CI (`.ci/run` sets CI=1) replays the same examples every run, so that a red build
 # means a change broke something; local runs keep exploring new random examples.

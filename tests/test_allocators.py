@@ -56,9 +56,13 @@ def test_unknown_allocator_lists_the_available_ones():
 
 
 def test_register_allocator_at_run_time():
+    from allocation import registry
     register_allocator("test:wpi-ones", lambda: make_allocator("wpi", weights=np.ones(3)))
-    assert "test:wpi-ones" in available_allocators()
-    assert make_allocator("test:wpi-ones").weights.tolist() == [1.0, 1.0, 1.0]
+    try:
+        assert "test:wpi-ones" in available_allocators()
+        assert make_allocator("test:wpi-ones").weights.tolist() == [1.0, 1.0, 1.0]
+    finally:  # other tests run every registered allocator on problems of other sizes
+        registry._registered.pop("test:wpi-ones")
 
 
 @SLOW
@@ -358,17 +362,21 @@ def test_qp_after_an_unrelated_problem_still_reaches_the_optimum():
 
 
 def test_certificate_accepts_true_multipliers_and_rejects_wrong_ones():
-    from allocation.qp.qpsolvers_backend import certified
-    # min tau1^2 + tau2^2, tau1 + tau2 = 3, tau1 <= 1: optimum (1, 2), y = -4, z_box = (2, 0).
+    from allocation.qp.certificate import certifies, gap_certifies
+    # min tau1^2 + tau2^2, tau1 + tau2 = 3, tau1 <= 1: optimum (1, 2), y = -4.
     problem = AllocationProblem([[1.0, 1.0]], [3.0], [1.0, 1.0], [-5.0, -5.0], [1.0, 5.0])
     tau = np.array([1.0, 2.0])
-    assert certified(problem, tau, np.array([-4.0]), np.array([2.0, 0.0]))
-    assert not certified(problem, tau, np.array([-4.0]), np.array([-2.0, 0.0]))  # stationarity
-    # The unconstrained optimum's multipliers do not prove the bounded point optimal.
-    assert not certified(problem, tau, np.array([-3.0]), np.array([0.0, 0.0]))
-    # A positive bound multiplier away from the bound breaks complementarity.
-    loose = AllocationProblem([[1.0, 1.0]], [3.0], [1.0, 1.0], [-5.0, -5.0], [2.0, 5.0])
-    assert not certified(loose, np.array([1.0, 2.0]), np.array([-4.0]), np.array([2.0, 0.0]))
+    args = (problem.A, problem.b, problem.cost)
+    assert gap_certifies(*args, tau, np.array([-4.0]), problem.lower, problem.upper)
+    # The unconstrained optimum's multiplier does not prove the bounded point optimal.
+    assert not gap_certifies(*args, tau, np.array([-3.0]), problem.lower, problem.upper)
+    assert not gap_certifies(*args, tau, np.array([4.0]), problem.lower, problem.upper)
+    # A point that is not optimal is never certified, whatever the multipliers.
+    worse = np.array([0.5, 2.5])
+    assert not certifies(problem, worse)
+    assert not any(gap_certifies(*args, worse, np.array([y]), problem.lower, problem.upper)
+                   for y in np.linspace(-10, 10, 201))
+    assert certifies(problem, tau)  # multipliers fitted from tau alone
 
 
 @pytest.mark.parametrize(("name", "options"), [

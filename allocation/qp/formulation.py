@@ -1,34 +1,51 @@
-"""What every exact QP allocator shares: the tie-break, the row reduction and the
-two-stage handling of unreachable demand.
+"""What every exact allocator shares: the tie-break, the certificate, the scaled
+reformulation, the polish and the two-stage handling of unreachable demand.
 
 Tie-break
     The cost ``sum c_i tau_i^2`` is only positive semidefinite when some ``c_i = 0``
     (the paper gives the vehicle no cost), so its minimiser need not be unique. Exact
-    solvers minimise ``sum c'_i tau_i^2`` with ``c'_i = c_i`` where ``c_i > 0`` and
-    ``c'_i = eps * max(c)`` where ``c_i = 0`` (``eps = tie_break.relative_weight`` in
-    ``data/defaults.toml``, 1e-9): among the minimisers of the true cost, the one with
-    the least squared zero-cost effort. The true optimum moves by ``O(eps)`` relative
-    (measured on the UVMS-shaped benchmark: below 1e-11); the reported objective is
-    always the unregularised one.
+    solvers first minimise ``sum c'_i tau_i^2`` with the actuator set's
+    ``tie_break_cost``: ``c'_i = c_i`` where ``c_i > 0`` and ``eps * max(c)`` where
+    ``c_i = 0`` (``eps = tie_break.relative_weight`` in ``data/defaults.toml``, 1e-9):
+    among the minimisers of the true cost, the one with the least squared zero-cost
+    effort. When the costs span many decades that weight can exceed the cheapest real
+    cost and move the optimum; the certificate then fails and the scaled
+    reformulation below gives the zero-cost actuators ``eps`` times the cheapest
+    positive cost in its units instead. The reported objective is always the
+    unregularised one.
+
+Certificate
+    Nothing is OPTIMAL on a solver's word: the result must meet the demand, keep the
+    bounds and have a duality gap (:mod:`allocation.qp.certificate`) of at most 1e-7
+    relative, proven with the solver's multipliers or with multipliers fitted here.
+    A feasible result that cannot be certified is SUBOPTIMAL with
+    ``info["uncertified"]``.
+
+Scaled reformulation (when the direct solve is not certified)
+    An exact change of the problem that keeps the solvers' tolerances meaningful:
+    dead actuators (``lower == upper``) are fixed and moved into ``b``, zero columns
+    get the point of their box nearest 0, columns of ``A`` are scaled to unit norm,
+    the demand to unit size, the rows to unit norm (zero rows with zero demand are
+    dropped), the cost to a largest entry of 1; dependent rows are reduced to an
+    equivalent full-row-rank set (:func:`row_reduced`).
 
 Active-set polish
-    An approximate optimum (an interior-point result, or a solution a backend found but
-    flagged as inaccurate) is polished by fixing the bounds it touches and solving the
-    remaining equality-constrained QP in closed form; the polished point is used only
-    when it keeps the bounds, meets the demand and its bound multipliers have the right
-    sign (so it satisfies the KKT conditions exactly, up to round-off).
+    An approximate optimum (an interior-point result, or one a backend flagged as
+    inaccurate) is polished by fixing the bounds it touches and solving the remaining
+    equality-constrained QP in closed form, one active-set change per round.
 
 Unreachable demand (two stages, as QCAT's ``sls_alloc``)
     Stage 1: ``tau_1 = argmin ||A tau - b||`` over the bounds (BVLS, see
     :func:`allocation.base.bounded_least_squares`). Stage 2: the least-cost ``tau``
-    with ``A tau = A tau_1`` within the bounds, by the same solver; if stage 2 fails
-    numerically (its feasible set is a face of the box), ``tau_1`` is returned. Status
-    INFEASIBLE either way.
+    with ``A tau = A tau_1`` within the bounds, solved as above; if stage 2 fails,
+    ``tau_1`` is returned. Status INFEASIBLE either way; ``info["stage_two"]`` says
+    which.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,26 +53,17 @@ from ..base import Outcome, bounded_least_squares, demand_met, within_bounds
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import TIE_BREAK_WEIGHT
-from .kkt import certify
+from .certificate import certifies
 
-# A solver of one problem from an optional starting point: returns tau or None (failed),
-# and details for ``info``.
+# A solver of one problem from an optional starting point: returns tau or None (failed)
+# and details for ``info``; ``details["y"]``, when present, holds its equality
+# multipliers in the convention ``2 c' tau + A^T y + z = 0``.
 FeasibleSolve = Callable[[AllocationProblem, np.ndarray | None], tuple[np.ndarray | None, dict]]
 
 
 def tie_break_cost(problem: AllocationProblem) -> np.ndarray:
-    """The strictly positive cost ``c'`` that exact solvers minimise (module docs).
-
-    Computed once per problem (cached on it), read-only.
-    """
-    cost = problem._cache.get("tie_break_cost")
-    if cost is None:
-        top = float(problem.cost.max())
-        floor = TIE_BREAK_WEIGHT * (top if top > 0 else 1.0)
-        cost = np.where(problem.cost > 0, problem.cost, floor)
-        cost.setflags(write=False)
-        problem._cache["tie_break_cost"] = cost
-    return cost
+    """The strictly positive cost ``c'`` exact solvers minimise first (module docs)."""
+    return problem.actuators.tie_break_cost
 
 
 def row_reduced(problem: AllocationProblem, rcond: float = 1e-10) -> AllocationProblem | None:
@@ -69,35 +77,38 @@ def row_reduced(problem: AllocationProblem, rcond: float = 1e-10) -> AllocationP
     if rank == problem.m or rank == 0:
         return None
     A = s[:rank, None] * Vt[:rank]
-    return AllocationProblem(A, U[:, :rank].T @ problem.b, problem.cost, problem.lower,
-                             problem.upper, problem.names)
+    return problem.actuators.problem(A, U[:, :rank].T @ problem.b, problem.lower,
+                                     problem.upper)
 
 
-def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict) -> Outcome | None:
-    """An OPTIMAL outcome if ``tau`` (from a solver that reported success) is finite,
-    meets the demand and keeps the bounds to the tolerances; else None.
-
-    Solvers' own success flags are not trusted alone: this is checked on every result.
-    A NaN or inf in ``tau`` makes the residual NaN, which fails the demand check.
-    """
+def is_feasible(problem: AllocationProblem, tau: np.ndarray | None) -> bool:
+    """Whether ``tau`` is finite, meets the demand and keeps the bounds (tolerances)."""
     if tau is None or tau.shape != (problem.n,):
+        return False
+    # A NaN or inf in tau makes the residual NaN, which fails the demand check.
+    return demand_met(problem, problem.residual(tau)) and \
+        within_bounds(problem, problem.bound_violation(tau))
+
+
+def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict,
+            y: np.ndarray | None = None) -> Outcome | None:
+    """An OPTIMAL outcome if ``tau`` is feasible and certified (``y``, else fitted
+    multipliers); else None."""
+    if not is_feasible(problem, tau) or not certifies(problem, tau, y):
         return None
-    residual = problem.residual(tau)
-    violation = problem.bound_violation(tau)
-    if demand_met(problem, residual) and within_bounds(problem, violation):
-        return Outcome(tau, Status.OPTIMAL, info, residual, violation)
-    return None
+    return Outcome(tau, Status.OPTIMAL, info)
 
 
 def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float = 1e-6,
-           rounds: int | None = None) -> np.ndarray | None:
+           rounds: int | None = None, cost: np.ndarray | None = None) -> np.ndarray | None:
     """The active-set polish of an approximate optimum ``tau`` (module docs), or None.
 
+    Minimises ``sum cost_i tau_i^2`` (default the tie-break cost, strictly positive).
     Bounds within ``active_tol * max(1, |bound|)`` of ``tau`` start as active; each
     round solves the equality-constrained QP on the free components, then fixes the
     free component that left its bounds the most or, if none did, frees the fixed one
     whose multiplier has the most wrong sign; at most ``rounds`` rounds (default
-    ``2 n``). It returns only a point that meets the KKT conditions.
+    ``2 n``). It returns only a feasible KKT point of that cost.
     """
     if tau is None or tau.shape != (problem.n,) or not np.isfinite(tau).all():
         return None
@@ -105,7 +116,8 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
     with np.errstate(invalid="ignore"):  # infinite bounds give NaN margins: never active
         at_lower = tau <= lower + active_tol * np.maximum(1.0, np.abs(lower))
         at_upper = (tau >= upper - active_tol * np.maximum(1.0, np.abs(upper))) & ~at_lower
-    cost = tie_break_cost(problem)
+    at_lower |= problem.fixed
+    cost = tie_break_cost(problem) if cost is None else cost
     for _ in range(2 * problem.n if rounds is None else rounds):
         fixed = at_lower | at_upper
         free = ~fixed
@@ -120,12 +132,14 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
                                           rcond=None)[0]
         # Stationarity: gradient + mu_upper - mu_lower = 0 with mu >= 0.
         gradient = 2.0 * cost * polished + problem.A.T @ multipliers
-        slack = 1e-9 * max(1.0, float(np.abs(gradient).max()))
+        slack = 1e-9 * max(1e-300, float(np.abs(2.0 * cost * polished).max()),
+                           float(np.abs(problem.A.T @ multipliers).max()))
         if np.abs(gradient[free]).max(initial=0.0) > slack:
             return None  # too few free components to balance the gradient: not a KKT point
         # One change per round, the largest first (as an active-set method): fixing
         # every violated component at once can fix one that the optimum leaves free.
         wrong_sign = np.where(at_upper, gradient, 0.0) - np.where(at_lower, gradient, 0.0)
+        wrong_sign[problem.fixed] = 0.0
         excess = np.where(free, np.maximum(polished - upper, lower - polished), 0.0)
         if excess.max() > 0.0:
             worst = int(excess.argmax())
@@ -135,86 +149,193 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
             worst = int(wrong_sign.argmax())
             at_lower[worst] = at_upper[worst] = False
         else:
-            return polished if is_solution(problem, polished) else None
+            return polished if is_feasible(problem, polished) else None
     return None
 
 
-CERTIFICATE_TOL = 1e-9  # KKT residual allowed, relative to the gradient's scale
+@dataclass(frozen=True)
+class Scaled:
+    """The scaled reformulation of a problem (module docs) and the maps back.
 
-
-def certified(problem: AllocationProblem, tau: np.ndarray | None, y: np.ndarray | None,
-              z_box: np.ndarray | None, tol: float = CERTIFICATE_TOL) -> bool:
-    """Whether the backend's multipliers prove ``tau`` optimal (KKT, checked here).
-
-    The convention of qpsolvers and DAQP: ``P tau + A^T y + z_box = 0`` with
-    ``z_box > 0`` only at an upper bound and ``< 0`` only at a lower one. The check is
-    compiled (:func:`~allocation.qp.kkt.certify`; ``qp`` calls its fused variant).
+    ``problem`` has variables ``x`` for the kept actuators ``kept`` (neither dead nor
+    with a zero column): ``tau[kept] = x * tau_scale``; its cost is strictly positive
+    (the tie-break is already in it). ``unreachable`` is True when a zero row carries
+    a demand that no actuator can meet (then ``problem`` is None).
     """
-    if tau is None or y is None or tau.shape != (problem.n,):
-        return False
-    z_box = np.zeros(problem.n) if z_box is None or np.size(z_box) == 0 else z_box
-    # Some backends hand back lists: the compiled check wants float arrays.
-    y, z_box = np.asarray(y, dtype=float), np.asarray(z_box, dtype=float)
-    return certify(problem.A, problem.b, tie_break_cost(problem), tau, y, z_box,
-                   problem.lower, problem.upper, tol, tol * problem.bound_scale) >= 0.0
+
+    problem: AllocationProblem | None
+    kept: np.ndarray
+    tau_scale: np.ndarray
+    base_tau: np.ndarray          # tau of the removed actuators (kept entries 0)
+    rows: np.ndarray              # rows of the original problem kept
+    row_scale: np.ndarray         # row r of problem.A = row_scale * (rows of A_kept D)
+    multiplier_scale: float       # y = multiplier_scale * y_scaled / row_scale
+    unreachable: bool = False
+
+    @classmethod
+    def of(cls, problem: AllocationProblem) -> Scaled:
+        A, lower, upper, cost = problem.A, problem.lower, problem.upper, problem.cost
+        norms = np.sqrt(np.einsum("ij,ij->j", A, A))
+        kept = ~problem.fixed & (norms > 0)
+        base = np.where(problem.fixed, lower, np.clip(0.0, lower, upper))
+        base[kept] = 0.0
+        demand = problem.b - A @ base
+        column = 1.0 / norms[kept]
+        D = A[:, kept] * column
+        row_norms = np.sqrt(np.einsum("ij,ij->i", D, D))
+        rows = row_norms > 0
+        empty = np.zeros(0)
+        if np.any(np.abs(demand[~rows]) > 0) and not demand_met(
+                problem, float(np.abs(demand[~rows]).max(initial=0.0))):
+            return cls(None, kept, empty, base, rows, empty, 1.0, True)
+        if not kept.any() or not rows.any():
+            return cls(None, kept, empty, base, rows, empty, 1.0, False)
+        size = float(np.abs(demand[rows]).max(initial=0.0))
+        beta = size if size > 0 else 1.0
+        tau_scale = beta * column
+        A_s = D[rows] / row_norms[rows, None]
+        b_s = demand[rows] / (beta * row_norms[rows])
+        h = cost[kept] * tau_scale**2
+        positive = h > 0
+        top = float(h.max()) if positive.any() else 1.0
+        h = h / top
+        floor = TIE_BREAK_WEIGHT * (float(h[positive].min()) if positive.any() else 1.0)
+        h = np.where(positive, h, floor) if positive.any() else np.ones_like(h)
+        scaled = AllocationProblem(A_s, b_s, h, lower[kept] / tau_scale,
+                                   upper[kept] / tau_scale)
+        return cls(scaled, kept, tau_scale, base, rows, row_norms[rows],
+                   top / beta if positive.any() else 0.0)
+
+    def tau(self, x: np.ndarray | None) -> np.ndarray | None:
+        """The original problem's ``tau`` of the scaled solution ``x`` (None stays None)."""
+        if x is None:
+            return None
+        tau = self.base_tau.copy()
+        tau[self.kept] = x * self.tau_scale
+        return tau
+
+    def y(self, y_scaled: np.ndarray | None, m: int) -> np.ndarray | None:
+        """The original equality multipliers of the scaled problem's (None stays None)."""
+        if y_scaled is None or self.multiplier_scale == 0.0:
+            return None
+        y = np.zeros(m)
+        y[self.rows] = self.multiplier_scale * np.asarray(y_scaled) / self.row_scale
+        return y
 
 
-def is_solution(problem: AllocationProblem, tau: np.ndarray | None) -> bool:
-    """Whether ``tau`` is finite, meets the demand and keeps the bounds (tolerances)."""
-    return optimal(problem, tau, {}) is not None
-
-
-def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict) -> Outcome:
-    """What to do when the direct solve did not return a solution.
-
-    Decides between an unreachable demand (two stages, INFEASIBLE), a rank-deficient
-    ``A`` or a solver that failed from its default start (solve again, row-reduced when
-    ``A`` is rank-deficient, started at the bounded least-squares point: OPTIMAL), and
-    a solver failure on a reachable demand (FAILED, with the bounded least-squares
-    ``tau``, which meets the demand) unless the active-set polish started from that
-    point reaches a KKT point (OPTIMAL, ``info["polished"]`` says so). The restart
-    matters in practice: qpsolvers'
-    DAQP interface gives equality rows a lower bound of -1e30, from which DAQP 0.11
-    reports some feasible problems infeasible; started at a feasible point it solves.
-    """
-    least_squares = bounded_least_squares(problem)
-    least_residual = problem.residual(least_squares)
-    if not demand_met(problem, least_residual):
-        reachable = problem.with_demand(problem.A @ least_squares)
-        tau, details = _solve_reduced(reachable, solve, least_squares)
-        stage_two = is_solution(reachable, tau)
-        info.update(details, stage="two-stage", least_residual=least_residual,
-                    stage_two="solved" if stage_two else "failed, bounded least squares kept")
-        return Outcome(tau if stage_two else least_squares, Status.INFEASIBLE, info)
-    tau, details = _solve_reduced(problem, solve, least_squares)
-    info.update(details, restarted="from bounded least squares")
-    outcome = optimal(problem, tau, info)
-    if outcome is not None:
-        return outcome
-    polished = polish(problem, least_squares, rounds=4 * problem.n)
-    if polished is not None:
-        info["polished"] = "from bounded least squares"
-        return Outcome(polished, Status.OPTIMAL, info)
-    info.setdefault("error", "solver returned no solution on a reachable demand")
-    info["fallback"] = "bounded least squares"
-    return Outcome(least_squares, Status.FAILED, info)
-
-
-def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve, start: np.ndarray):
+def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve,
+                   start: np.ndarray | None):
+    """``solve`` on ``problem``, row-reduced when ``A`` is rank-deficient (the
+    multipliers of a reduced problem are dropped: they belong to other rows)."""
     reduced = row_reduced(problem)
     if reduced is None:
         return solve(problem, start)
     tau, details = solve(reduced, start)
+    details.pop("y", None)
     details["row_reduced"] = f"rank {reduced.m} of {problem.m} rows"
     return tau, details
 
 
-def solve_exact(problem: AllocationProblem, solve: FeasibleSolve) -> Outcome:
-    """Solve directly (``solve(problem, None)``, row-reduced when ``A`` is
-    rank-deficient), and :func:`recover` if that gives no solution."""
-    # Dependent equality rows trip several backends (quadprog has returned non-optimal
-    # points from them): solve the equivalent full-row-rank problem when there is one.
-    reduced = row_reduced(problem)
-    tau, info = solve(problem if reduced is None else reduced, None)
-    outcome = optimal(problem, tau, info)
-    return outcome if outcome is not None else recover(problem, solve, info)
+def solve_scaled(problem: AllocationProblem, solve: FeasibleSolve,
+                 start: np.ndarray | None = None) -> tuple[Outcome | None, np.ndarray | None]:
+    """Solve the scaled reformulation: (an OPTIMAL outcome or None, the best feasible
+    uncertified ``tau`` or None). ``start`` is a ``tau`` of the original problem."""
+    scaled = Scaled.of(problem)
+    info: dict = {"path": "scaled"}
+    if scaled.unreachable:
+        return None, None
+    if scaled.problem is None:  # nothing left to choose: the removed actuators decide
+        tau = scaled.tau(np.zeros(0))
+        return optimal(problem, tau, info), tau if is_feasible(problem, tau) else None
+    x_start = None if start is None else start[scaled.kept] / scaled.tau_scale
+    x, details = _solve_reduced(scaled.problem, solve, x_start)
+    info.update(details)
+    y = scaled.y(info.pop("y", None), problem.m)
+    tau = scaled.tau(x)
+    outcome = optimal(problem, tau, info, y)
+    if outcome is not None:
+        return outcome, None
+    feasible = tau if is_feasible(problem, tau) else None
+    for origin, guess in (("solver", x), ("start", x_start)):
+        polished = polish(scaled.problem, guess, rounds=4 * scaled.problem.n)
+        outcome = optimal(problem, scaled.tau(polished), info | {"polished": origin})
+        if outcome is not None:
+            return outcome, None
+        if feasible is None and is_feasible(problem, scaled.tau(polished)):
+            feasible = scaled.tau(polished)
+    return None, feasible
+
+
+def solve_exact(problem: AllocationProblem, solve: FeasibleSolve,
+                warm_start: np.ndarray | None = None) -> Outcome:
+    """The whole exact pipeline around one solver (module docs).
+
+    1. ``solve`` on the problem as given (row-reduced when ``A`` is rank-deficient),
+       certified: OPTIMAL.
+    2. Otherwise the scaled reformulation, then the polish: OPTIMAL when certified.
+    3. Otherwise the bounded least-squares point decides: an unreachable demand goes to
+       the two stages (INFEASIBLE); a reachable one is restarted from it (scaled) and
+       polished; if still not certified, the best feasible point found is returned
+       SUBOPTIMAL with ``info["uncertified"]``.
+    """
+    tau, info = _solve_reduced(problem, solve, warm_start)
+    outcome = optimal(problem, tau, info, info.pop("y", None))
+    if outcome is not None:
+        return outcome
+    return recover(problem, solve, info, tau if is_feasible(problem, tau) else None)
+
+
+def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
+            feasible: np.ndarray | None = None) -> Outcome:
+    """Steps 2-3 of :func:`solve_exact`, after a direct solve that was not certified
+    (``feasible``: its result when it met the demand and bounds)."""
+    info.pop("y", None)
+    outcome, candidate = solve_scaled(problem, solve)
+    if outcome is not None:
+        outcome.info.update(direct=info)
+        return outcome
+    feasible = feasible if feasible is not None else candidate
+    least_squares = bounded_least_squares(problem)
+    least_residual = problem.residual(least_squares)
+    if not demand_met(problem, least_residual):
+        return two_stage(problem, solve, info, least_squares, least_residual)
+    outcome, candidate = solve_scaled(problem, solve, least_squares)
+    if outcome is not None:
+        outcome.info.update(direct=info, restarted="from bounded least squares")
+        return outcome
+    polished = polish(problem, least_squares, rounds=4 * problem.n)
+    outcome = optimal(problem, polished, info | {"polished": "from bounded least squares"})
+    if outcome is not None:
+        return outcome
+    feasible = feasible if feasible is not None else candidate
+    if feasible is None:
+        feasible = least_squares
+        info["fallback"] = "bounded least squares"
+    if problem.objective(least_squares) < problem.objective(feasible):
+        feasible = least_squares
+        info["fallback"] = "bounded least squares"
+    info["uncertified"] = "no solution of this solver could be proven optimal"
+    return Outcome(feasible, Status.SUBOPTIMAL, info)
+
+
+def two_stage(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
+              least_squares: np.ndarray, least_residual: float) -> Outcome:
+    """The unreachable-demand answer (module docs): INFEASIBLE, the least-cost point of
+    the least residual when stage 2 solves, else the stage-1 point."""
+    reachable = problem.with_demand(problem.A @ least_squares)
+    tau, details = _solve_reduced(reachable, solve, least_squares)
+    details.pop("y", None)
+    info.update(details, stage="two-stage", least_residual=least_residual)
+    outcome = optimal(reachable, tau, info)
+    if outcome is None:
+        outcome, candidate = solve_scaled(reachable, solve, least_squares)
+        tau = candidate if outcome is None else outcome.tau
+    if outcome is not None:
+        info["stage_two"] = "solved, certified"
+        return Outcome(outcome.tau, Status.INFEASIBLE, info)
+    if is_feasible(reachable, tau) and reachable.objective(tau) <= \
+            reachable.objective(least_squares):
+        info["stage_two"] = "solved, not certified"
+        return Outcome(tau, Status.INFEASIBLE, info)
+    info["stage_two"] = "failed, bounded least squares kept"
+    return Outcome(least_squares, Status.INFEASIBLE, info)

@@ -23,7 +23,8 @@ from ..base import Allocator, Outcome, demand_met
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import solver_settings
-from .formulation import CERTIFICATE_TOL, polish, recover, tie_break_cost
+from .certificate import certifies
+from .formulation import recover, tie_break_cost
 from .kkt import clip_certify_measure
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
@@ -47,7 +48,7 @@ def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
         np.concatenate((problem.upper, problem.b)), np.concatenate((problem.lower, problem.b)),
         sense.copy(), **settings)
     info = {"exitflag": exitflag, "iterations": details["iterations"],
-            "multipliers": details["lam"]}
+            "y": details["lam"][n:]}
     return (tau if exitflag == 1 else None), info
 
 
@@ -86,37 +87,34 @@ class FastQP(Allocator):
         tau, info = self._workspace(problem).solve(problem)
         if tau is None:
             tau, info = self._daqp(problem, None)
-        multipliers = info.pop("multipliers", None)
+        y = info.pop("y", None)
         if tau is not None:
             # DAQP keeps inactive bounds to its primal tolerance only; projecting onto
             # the box makes the bounds exact (a change within that tolerance), and the
-            # residual check below proves the demand still met. DAQP's flag is not
-            # trusted alone: its multipliers must prove the point optimal (KKT), else
-            # the active-set polish decides. One compiled pass does all of it.
-            n = problem.n
-            residual, objective = clip_certify_measure(
-                problem.A, problem.b, tie_break_cost(problem), problem.cost, tau,
-                multipliers[n:], multipliers[:n], problem.lower, problem.upper,
-                CERTIFICATE_TOL, CERTIFICATE_TOL * problem.bound_scale)
-            if residual >= 0.0 and demand_met(problem, residual):
-                return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective)
-            if residual < 0.0:
-                tau = polish(problem, tau)
-                info["polished"] = tau is not None
-                if tau is not None:
-                    residual = problem.residual(tau)
-                    if demand_met(problem, residual):
-                        return Outcome(tau, Status.OPTIMAL, info, residual)
-        outcome = recover(problem, self._daqp, info)
-        if outcome.status is not Status.FAILED:
+            # residual check proves the demand still met. DAQP's flag is not trusted
+            # alone: its multipliers must prove the point optimal for the true cost (a
+            # duality gap), all in one compiled pass.
+            residual, objective, proven = clip_certify_measure(
+                problem.A, problem.b, problem.cost, tau, y, problem.lower, problem.upper)
+            if demand_met(problem, residual):
+                if proven or certifies(problem, tau, y):
+                    return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective)
+            else:
+                tau = None
+        outcome = recover(problem, self._daqp, info, tau)
+        if outcome.status is Status.OPTIMAL or outcome.status is Status.INFEASIBLE:
             return outcome
         if self._rescue is None:
             from .qpsolvers_backend import QpsolversAllocator
 
             self._rescue = QpsolversAllocator("clarabel")
         rescued = self._rescue._solve(problem, warm_start)
-        rescued.info.update(path="qp:clarabel after daqp failed", daqp=info)
-        return rescued
+        if rescued.status is Status.OPTIMAL or (
+                rescued.status is Status.SUBOPTIMAL
+                and problem.objective(rescued.tau) < problem.objective(outcome.tau)):
+            rescued.info.update(path="qp:clarabel after daqp was not certified", daqp=info)
+            return rescued
+        return outcome
 
     def _workspace(self, problem: AllocationProblem) -> _Workspace:
         key = (problem.n, problem.m)
@@ -128,7 +126,6 @@ class FastQP(Allocator):
     def _daqp(self, problem: AllocationProblem, warm_start: np.ndarray | None):
         tau, info = solve_daqp(problem, warm_start, **self.settings)
         info.update(solver=self.name, path="daqp.solve")
-        info.pop("multipliers")  # recover() verifies what it gets itself
         return tau, info
 
 
@@ -179,7 +176,7 @@ class _Workspace:
             return None, {"solver": "qp", "path": "daqp.Model", "exitflag": int(status)}
         tau, _, exitflag, details = self.model.solve()
         info = {"solver": "qp", "path": "daqp.Model", "exitflag": exitflag,
-                "iterations": details["iterations"], "multipliers": details["lam"]}
+                "iterations": details["iterations"], "y": details["lam"][n:]}
         if exitflag != 1:
             self.model = None  # a failed solve leaves a working set not worth starting from
             return None, info

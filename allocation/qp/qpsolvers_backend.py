@@ -25,7 +25,8 @@ from scipy import sparse
 from ..base import Allocator, Outcome
 from ..problem import AllocationProblem
 from ..settings import solver_settings
-from .formulation import certified, polish, solve_exact, tie_break_cost
+from .certificate import certifies
+from .formulation import is_feasible, polish, solve_exact, tie_break_cost
 from .native import solve_daqp
 
 
@@ -69,8 +70,7 @@ class QpsolversAllocator(Allocator):
                              "fails a two-variable test problem")
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        return solve_exact(problem, lambda target, start: self._solve_from(
-            target, warm_start if start is None else start))
+        return solve_exact(problem, self._solve_from, warm_start)
 
     def _solve_from(self, problem: AllocationProblem, warm_start: np.ndarray | None):
         diagonal = 2.0 * tie_break_cost(problem)
@@ -93,26 +93,23 @@ class QpsolversAllocator(Allocator):
         if iterations is not None:
             info["iterations"] = iterations
         tau = None if solution.x is None else np.asarray(solution.x, dtype=float)
+        y = None if solution.y is None else np.asarray(solution.y, dtype=float)
         if not solution.found and self.backend == "daqp":
             # qpsolvers (4.13) gives DAQP's equality rows the lower bound -1e30, from which
             # DAQP 0.11 reports some feasible problems infeasible; the same solver called
             # with both bounds at b solves them.
             tau, details = solve_daqp(problem, warm_start, **self.settings)
-            multipliers = details.pop("multipliers")
+            y = details.pop("y")
             info.update(details, workaround="native daqp call (qpsolvers equality bounds)")
-            if tau is not None and not certified(problem, tau, multipliers[problem.n:],
-                                                 multipliers[:problem.n]):
-                tau = polish(problem, tau)
-        elif solution.found and certified(problem, tau, solution.y, solution.z_box):
-            info["polished"] = False  # the backend's own multipliers prove it optimal
-        else:
+        elif not solution.found:
+            tau = None
+        if tau is not None and not (is_feasible(problem, tau)
+                                    and certifies(problem, tau, y)):
             # Interior-point and first-order backends stop near the optimum (PIQP has
             # left stationarity errors of 2e-4 at eps 1e-10) and HiGHS flags solutions
             # whose rows are off by 1e-4: the active-set polish makes either exact.
-            polished = polish(problem, tau)
-            info["polished"] = polished is not None
-            if polished is not None:
-                tau = polished
-            elif not solution.found:
-                tau = None
+            tau, y = polish(problem, tau), None
+            info["polished"] = tau is not None
+        if y is not None:
+            info["y"] = y
         return tau, info
