@@ -168,7 +168,7 @@ def failed(problem: AllocationProblem, info: dict, error: str) -> Outcome:
     return Outcome(tau, Status.FAILED, info)
 
 
-def _check_call(problem, warm_start, n_expected: int | None = None) -> None:
+def _check_call(problem, warm_start) -> None:
     if not isinstance(problem, AllocationProblem):
         raise ValueError(f"problem must be an AllocationProblem, got {type(problem).__name__}")
     if warm_start is not None:
@@ -211,8 +211,9 @@ class Allocator(ABC):
         Raises
         ------
         ValueError
-            If ``problem`` is not an :class:`AllocationProblem` or ``warm_start`` has
-            the wrong shape or is not finite.
+            If ``problem`` is not an :class:`AllocationProblem`, ``warm_start`` has
+            the wrong shape or is not finite, or the allocator's configuration does not
+            fit the problem (:meth:`_validate`).
         """
         return self._timed(self._solve, problem, warm_start)
 
@@ -230,6 +231,7 @@ class Allocator(ABC):
                warm_start: np.ndarray | None) -> Allocation:
         start = perf_counter()
         _check_call(problem, warm_start)
+        self._validate(problem)
         try:
             outcome = solve(problem, warm_start)
             tau = outcome.tau

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .actuators import ActuatorModel
-from .base import Allocator, Outcome
+from .base import Allocator, AllocatorTags, Outcome
 from .problem import AllocationProblem
 from .qp.formulation import is_feasible, optimal, polish, recover, row_reduced, tie_break_cost
 from .result import Status
@@ -68,6 +68,7 @@ class NlpAllocator(Allocator):
     """
 
     name = "nlp:ipopt"
+    tags = AllocatorTags(exact=True, takes_actuator_model=True)
 
     def __init__(self, actuator_model: ActuatorModel | None = None, dt: float | None = None,
                  **ipopt_options) -> None:

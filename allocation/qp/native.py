@@ -19,7 +19,7 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from ..base import Allocator, Outcome, demand_met
+from ..base import Allocator, AllocatorTags, Outcome, demand_met
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import solver_settings
@@ -73,6 +73,7 @@ class FastQP(Allocator):
     """
 
     name = "qp"
+    tags = AllocatorTags(exact=True)
 
     def __init__(self, **settings) -> None:
         unknown = set(settings) - set(daqp.Model().settings)

@@ -22,7 +22,7 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
-from ..base import Allocator, Outcome
+from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
 from ..settings import solver_settings
 from .certificate import certifies
@@ -45,6 +45,8 @@ class QpsolversAllocator(Allocator):
     **settings
         Backend options, overriding the accuracy defaults of ``data/defaults.toml``.
     """
+
+    tags = AllocatorTags(exact=True)
 
     def __init__(self, backend: str, **settings) -> None:
         if backend not in qpsolvers.available_solvers:
