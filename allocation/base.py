@@ -273,6 +273,11 @@ class Allocator(ABC):
         return Allocation(tau, status, objective, residual, violation,
                           perf_counter() - start, info)
 
+    def _validate(self, problem: AllocationProblem) -> None:
+        """Raise ValueError if this allocator's configuration does not fit ``problem``
+        (e.g. fixed weights of another length). Called by :meth:`allocate` outside the
+        failure handling: a misconfiguration is an error, not a solver failure."""
+
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:
         """What :meth:`reallocate` solves; by default the same as ``_solve``."""
