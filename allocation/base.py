@@ -30,10 +30,10 @@ from scipy.optimize import lsq_linear
 
 from .problem import AllocationProblem
 from .result import Allocation, Status
-from .settings import BOUND_TOL, RESIDUAL_TOL
+from .settings import BOUND_TOL
 
 
-class SolverFailure(RuntimeError):
+class SolverFailure(RuntimeError):  # noqa: N818 (a status, not an error to the caller)
     """A solver or numerical failure inside an allocator (reported as FAILED)."""
 
 
@@ -95,9 +95,12 @@ class Outcome(NamedTuple):
     objective: float | None = None
 
 
-def demand_met(problem: AllocationProblem, residual: float) -> bool:
-    """Whether ``residual`` (max abs of ``A tau - b``) meets the demand tolerance."""
-    return residual <= RESIDUAL_TOL * problem.demand_scale
+def demand_met(problem: AllocationProblem, residual: float,
+               tau: np.ndarray | None = None) -> bool:
+    """Whether ``residual`` (max abs of ``A tau - b``) meets the demand tolerance
+    (:meth:`~allocation.problem.AllocationProblem.demand_tolerance`, of ``tau`` when
+    given)."""
+    return residual <= problem.demand_tolerance(tau)
 
 
 def within_bounds(problem: AllocationProblem, violation: float) -> bool:
@@ -146,7 +149,7 @@ def fallback_tau(problem: AllocationProblem) -> tuple[np.ndarray, str]:
                             ("clipped least squares", _clipped_lstsq)):
         try:
             tau = candidate(problem)
-        except NUMERICAL_ERRORS + (ValueError,):
+        except (*NUMERICAL_ERRORS, ValueError):
             if strict_mode():
                 raise
             continue
@@ -258,7 +261,7 @@ class Allocator(ABC):
         info = outcome.info
         if status is Status.OPTIMAL or status is Status.SUBOPTIMAL:
             # The claim is checked against the result: a controller acts on it.
-            if not demand_met(problem, residual):
+            if not demand_met(problem, residual, tau):
                 outcome = failed(problem, info, f"{self.name} claimed {status.value} with "
                                  f"demand residual {residual:.3g}")
                 tau, status = outcome.tau, Status.FAILED
@@ -273,7 +276,7 @@ class Allocator(ABC):
         return Allocation(tau, status, objective, residual, violation,
                           perf_counter() - start, info)
 
-    def _validate(self, problem: AllocationProblem) -> None:
+    def _validate(self, problem: AllocationProblem) -> None:  # noqa: B027 (optional hook)
         """Raise ValueError if this allocator's configuration does not fit ``problem``
         (e.g. fixed weights of another length). Called by :meth:`allocate` outside the
         failure handling: a misconfiguration is an error, not a solver failure."""

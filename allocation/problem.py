@@ -22,7 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .settings import TIE_BREAK_WEIGHT
+from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
@@ -65,8 +65,8 @@ def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _bound_scale(lower: np.ndarray, upper: np.ndarray) -> float:
     bounds = np.abs(np.concatenate([lower, upper]))
-    bounds = bounds[np.isfinite(bounds)]
-    return max(1.0, float(bounds.max())) if bounds.size else 1.0
+    bounds = bounds[np.isfinite(bounds) & (bounds > 0)]
+    return float(bounds.max()) if bounds.size else 1.0
 
 
 class ActuatorSet:
@@ -100,7 +100,9 @@ class ActuatorSet:
     cost_scale : float
         ``max(cost)`` (0 when every cost is 0): the scale of the objective.
     bound_scale : float
-        ``max(1, largest finite |bound|)``: the scale of the bound tolerance.
+        The largest finite non-zero ``|bound|`` (1 if there is none): the scale of the
+        bound tolerance (no absolute floor, so that the tolerance means the same at
+        every scale).
     has_bounds : bool
         Whether any bound is finite.
     fixed : ndarray of bool, shape (n,)
@@ -289,14 +291,28 @@ class AllocationProblem:
 
     @property
     def demand_scale(self) -> float:
-        """``max(1, max |b|)``: the scale of the demand tolerance."""
+        """``max |b|``: with the efforts' own scale, the scale of the demand tolerance
+        (:meth:`demand_tolerance`)."""
         if self._demand_scale is None:
-            object.__setattr__(self, "_demand_scale", max(1.0, float(np.abs(self.b).max())))
+            object.__setattr__(self, "_demand_scale", float(np.abs(self.b).max()))
         return self._demand_scale
+
+    def demand_tolerance(self, tau: np.ndarray | None = None) -> float:
+        """The residual ``max |A tau - b|`` up to which ``tau`` meets the demand.
+
+        ``tolerance.residual`` (1e-8) times ``max(max |b|, max_p sum_i |A_pi tau_i|)``:
+        relative to the demand and to the terms that sum to it (round-off grows with
+        those), with no absolute floor, so that it means the same at every scale.
+        """
+        scale = self.demand_scale
+        if tau is not None:
+            scale = max(scale, float((np.abs(self.A) @ np.abs(tau)).max()))
+        return RESIDUAL_TOL * scale
 
     @property
     def bound_scale(self) -> float:
-        """``max(1, largest finite |bound|)``: the scale of the bound tolerance."""
+        """The largest finite non-zero ``|bound|`` this step (1 if none): the scale of the
+        bound tolerance."""
         if self._bound_scale is None:
             object.__setattr__(self, "_bound_scale", _bound_scale(self.lower, self.upper))
         return self._bound_scale

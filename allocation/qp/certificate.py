@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from scipy.optimize import lsq_linear
 
 #: Relative duality gap that certifies a result (the promise is 1e-6: a margin of 10).
 GAP_TOL = 1e-7
@@ -144,62 +145,80 @@ def _free(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         return (tau > lower + width) & (tau < upper - width)
 
 
-def unbounded_directions(A: np.ndarray, cost: np.ndarray, tau: np.ndarray,
-                         lower: np.ndarray, upper: np.ndarray) -> np.ndarray | None:
-    """A basis ``N`` (``(m, r)``, orthonormal) of the multipliers with ``a_i = 0`` for
-    every zero-cost actuator strictly inside its bounds, as at a true optimum (with an
-    infinite bound its term is ``-inf`` otherwise). None when there is none."""
-    free = _free(tau, lower, upper)
-    loose = (cost == 0) & free
-    if not loose.any():
-        return None
-    U, s, _ = np.linalg.svd(A[:, loose], full_matrices=True)
-    rank = int(np.sum(s > 1e-12 * s[0])) if s.size and s[0] > 0 else 0
-    return U[:, rank:]
-
-
-def fitted_multipliers(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: np.ndarray,
-                       upper: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
+def free_fit(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray) -> np.ndarray:
     """``y`` of least ``||A_F^T y + 2 c_F tau_F||`` over the actuators ``F`` strictly
-    inside their bounds, computed from ``tau`` alone; restricted to ``y = N w`` when a
-    ``basis`` ``N`` (:func:`unbounded_directions`) is given.
-
-    Rows of ``A`` are scaled to unit norm for the solve (zero rows get ``y = 0``), which
-    keeps the fit accurate when rows differ by many decades.
-    """
-    m, n = A.shape
+    inside their bounds, restricted to ``a_i = 0`` on the zero-cost ones among them
+    (``y`` in the orthogonal complement of their columns), computed from ``tau`` alone."""
+    m = A.shape[0]
     free = _free(tau, lower, upper)
     y = np.zeros(m)
     if not free.any():
         return y
-    target = -2.0 * cost[free] * tau[free]
-    if basis is not None:
+    loose = free & (cost == 0)
+    basis = np.eye(m)
+    if loose.any():
+        U, s, _ = np.linalg.svd(A[:, loose], full_matrices=True)
+        rank = int(np.sum(s > 1e-12 * s[0])) if s.size and s[0] > 0 else 0
+        basis = U[:, rank:]
         if basis.shape[1] == 0:
             return y
-        return basis @ np.linalg.lstsq((basis.T @ A[:, free]).T, target, rcond=None)[0]
+    target = -2.0 * cost[free] * tau[free]
+    return basis @ np.linalg.lstsq((basis.T @ A[:, free]).T, target, rcond=None)[0]
+
+
+def fitted_multipliers(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: np.ndarray,
+                       upper: np.ndarray, active_tol: float = 1e-9) -> np.ndarray:
+    """The ``y`` that best explains ``tau`` as an optimum, computed from ``tau`` alone.
+
+    Least squares of stationarity ``2 c tau + A^T y + z = 0`` over ``y`` and the bound
+    multipliers ``z`` with their signs imposed (``z_i >= 0`` at an upper bound,
+    ``<= 0`` at a lower one, 0 strictly inside: a bounded least-squares problem,
+    :func:`scipy.optimize.lsq_linear`), so that at a degenerate point, where ``y`` is
+    not unique, one with the right signs is found. Rows of ``A`` are scaled to unit
+    norm for the solve (zero rows get ``y = 0``).
+    """
+    m, n = A.shape
+    free = _free(tau, lower, upper, active_tol)
+    with np.errstate(invalid="ignore"):
+        at_upper = ~free & (np.abs(tau - upper) <= np.abs(tau - lower))
     norms = np.sqrt(np.einsum("ij,ij->i", A, A))
     rows = norms > 0
+    y = np.zeros(m)
     if not rows.any():
         return y
-    scaled = A[rows][:, free] / norms[rows, None]
-    y[rows] = np.linalg.lstsq(scaled.T, target, rcond=None)[0] / norms[rows]
+    bound = np.flatnonzero(~free)
+    scaled = (A[rows] / norms[rows, None]).T                     # (n, r)
+    system = np.hstack([scaled, np.eye(n)[:, bound]])            # unknowns [y_r, z_bound]
+    low = np.concatenate([np.full(scaled.shape[1], -np.inf),
+                          np.where(at_upper[bound], 0.0, -np.inf)])
+    high = np.concatenate([np.full(scaled.shape[1], np.inf),
+                           np.where(at_upper[bound], np.inf, 0.0)])
+    gradient = -2.0 * cost * tau
+    column_norms = np.maximum(np.sqrt(np.einsum("ij,ij->j", system, system)), 1e-300)
+    solution = lsq_linear(system / column_norms, gradient, bounds=(low * column_norms,
+                          high * column_norms), method="bvls", tol=1e-14, lsq_solver="exact")
+    y[rows] = solution.x[:scaled.shape[1]] / column_norms[:scaled.shape[1]] / norms[rows]
     return y
 
 
 def certifies(problem, tau: np.ndarray, y: np.ndarray | None = None) -> bool:
-    """Whether ``tau`` is proven optimal: by ``y`` when given (as it is, then
-    :func:`without_free_slopes`), else (or then) by :func:`fitted_multipliers`.
+    """Whether ``tau`` is proven optimal: by ``y`` when given, else (or then) by
+    :func:`free_fit` and :func:`fitted_multipliers`; each as it is, then with
+    :func:`without_free_slopes`.
     ``tau`` must already meet the demand and keep the bounds.
     """
     A, b, cost, lower, upper = problem.A, problem.b, problem.cost, problem.lower, problem.upper
     if problem.actuators.cost_scale == 0.0:
         return True  # every cost zero: every feasible point is optimal (f = f* = 0)
-    if y is not None:
-        y = np.asarray(y, dtype=float)
-        if gap_certifies(A, b, cost, tau, y, lower, upper) or gap_certifies(
-                A, b, cost, tau, without_free_slopes(A, cost, tau, lower, upper, y),
-                lower, upper):
-            return True
-    basis = unbounded_directions(A, cost, tau, lower, upper)
-    return gap_certifies(A, b, cost, tau, fitted_multipliers(A, cost, tau, lower, upper, basis),
-                         lower, upper)
+    candidates = [] if y is None else [np.asarray(y, dtype=float)]
+    for k in range(2):
+        if k == 1:
+            candidates = [free_fit(A, cost, tau, lower, upper),
+                          fitted_multipliers(A, cost, tau, lower, upper)]
+        for candidate in candidates:
+            if gap_certifies(A, b, cost, tau, candidate, lower, upper) or gap_certifies(
+                    A, b, cost, tau, without_free_slopes(A, cost, tau, lower, upper, candidate),
+                    lower, upper):
+                return True
+    return False

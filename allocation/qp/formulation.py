@@ -86,7 +86,7 @@ def is_feasible(problem: AllocationProblem, tau: np.ndarray | None) -> bool:
     if tau is None or tau.shape != (problem.n,):
         return False
     # A NaN or inf in tau makes the residual NaN, which fails the demand check.
-    return demand_met(problem, problem.residual(tau)) and \
+    return demand_met(problem, problem.residual(tau), tau) and \
         within_bounds(problem, problem.bound_violation(tau))
 
 
@@ -153,6 +153,68 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
     return None
 
 
+def primal_active_set(problem: AllocationProblem, start: np.ndarray,
+                      iterations: int | None = None) -> np.ndarray | None:
+    """The textbook primal active-set method from a feasible ``start``, or None.
+
+    Minimises ``sum c'_i tau_i^2`` (the tie-break cost, strictly positive) subject to
+    ``A tau = b`` and the bounds. Every iterate stays feasible: the working set holds
+    bounds at their values; each iteration moves towards the equality-constrained
+    optimum of the free components (a weighted least-squares solve) as far as the
+    bounds allow, adding the blocking bound, or, at that optimum, drops the bound with
+    the most wrong-signed multiplier. Finite for a strictly convex QP (barring
+    degenerate cycling, cut at ``iterations``, default ``20 n``). This is the recovery
+    step when a backend returns nothing usable: the bounded least-squares point is a
+    feasible start, and exact linear algebra finishes the job.
+    """
+    if not is_feasible(problem, start):
+        return None
+    A, lower, upper = problem.A, problem.lower, problem.upper
+    cost = tie_break_cost(problem)
+    tau = np.clip(start, lower, upper)
+    with np.errstate(invalid="ignore"):
+        at_lower = (tau <= lower) | problem.fixed
+        at_upper = (tau >= upper) & ~at_lower
+    for _ in range(20 * problem.n if iterations is None else iterations):
+        working = at_lower | at_upper
+        free = ~working
+        target = tau.copy()
+        multipliers = np.zeros(problem.m)
+        if free.any():
+            root = 1.0 / np.sqrt(cost[free])
+            demand = problem.b - A[:, working] @ tau[working]
+            target[free] = root * np.linalg.lstsq(A[:, free] * root, demand, rcond=None)[0]
+        step = target - tau
+        if np.abs(step).max() <= 1e-12 * max(1e-300, float(np.abs(tau).max())):
+            if free.any():
+                multipliers = np.linalg.lstsq(A[:, free].T, -2.0 * cost[free] * tau[free],
+                                              rcond=None)[0]
+            # 2 c' tau + A^T y + z = 0, z > 0 only at an upper bound, < 0 at a lower one.
+            z = -(2.0 * cost * tau + A.T @ multipliers)
+            wrong = np.where(at_upper, -z, 0.0) + np.where(at_lower, z, 0.0)
+            wrong[problem.fixed] = 0.0
+            worst = int(wrong.argmax())
+            scale = max(1e-300, float(np.abs(2.0 * cost * tau).max()),
+                        float(np.abs(A.T @ multipliers).max()))
+            if wrong[worst] <= 1e-10 * scale:
+                return tau if is_feasible(problem, tau) else None
+            at_lower[worst] = at_upper[worst] = False
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(step < 0, (lower - tau) / step, np.where(step > 0,
+                            (upper - tau) / step, np.inf))
+        room[working] = np.inf
+        blocking = int(room.argmin())
+        alpha = min(1.0, float(room[blocking]))
+        tau = tau + alpha * step
+        if alpha < 1.0:
+            if step[blocking] < 0:
+                tau[blocking], at_lower[blocking] = lower[blocking], True
+            else:
+                tau[blocking], at_upper[blocking] = upper[blocking], True
+    return None
+
+
 @dataclass(frozen=True)
 class Scaled:
     """The scaled reformulation of a problem (module docs) and the maps back.
@@ -186,7 +248,7 @@ class Scaled:
         rows = row_norms > 0
         empty = np.zeros(0)
         if np.any(np.abs(demand[~rows]) > 0) and not demand_met(
-                problem, float(np.abs(demand[~rows]).max(initial=0.0))):
+                problem, float(np.abs(demand[~rows]).max(initial=0.0)), base):
             return cls(None, kept, empty, base, rows, empty, 1.0, True)
         if not kept.any() or not rows.any():
             return cls(None, kept, empty, base, rows, empty, 1.0, False)
@@ -297,16 +359,19 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
     feasible = feasible if feasible is not None else candidate
     least_squares = bounded_least_squares(problem)
     least_residual = problem.residual(least_squares)
-    if not demand_met(problem, least_residual):
+    if not demand_met(problem, least_residual, least_squares):
         return two_stage(problem, solve, info, least_squares, least_residual)
     outcome, candidate = solve_scaled(problem, solve, least_squares)
     if outcome is not None:
         outcome.info.update(direct=info, restarted="from bounded least squares")
         return outcome
-    polished = polish(problem, least_squares, rounds=4 * problem.n)
-    outcome = optimal(problem, polished, info | {"polished": "from bounded least squares"})
-    if outcome is not None:
-        return outcome
+    scaled = Scaled.of(problem)
+    if scaled.problem is not None:
+        x = primal_active_set(scaled.problem, least_squares[scaled.kept] / scaled.tau_scale)
+        outcome = optimal(problem, scaled.tau(x),
+                          info | {"active_set": "primal, from bounded least squares"})
+        if outcome is not None:
+            return outcome
     feasible = feasible if feasible is not None else candidate
     if feasible is None:
         feasible = least_squares

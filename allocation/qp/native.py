@@ -97,7 +97,7 @@ class FastQP(Allocator):
             # duality gap), all in one compiled pass.
             residual, objective, proven = clip_certify_measure(
                 problem.A, problem.b, problem.cost, tau, y, problem.lower, problem.upper)
-            if demand_met(problem, residual):
+            if demand_met(problem, residual, tau):
                 if proven or certifies(problem, tau, y):
                     return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective)
             else:

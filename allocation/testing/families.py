@@ -142,7 +142,13 @@ def zero_rows(rng: np.random.Generator) -> Case:
 
 
 def dependent_rows(rng: np.random.Generator) -> Case:
-    """Rows that are exact or near (1e-10 relative) combinations of others."""
+    """Rows that are exact or near (1e-4 relative) combinations of others.
+
+    Near means a condition number of about 1e4 while the row stays a real constraint:
+    a dependence within the demand tolerance (1e-8) would make the problem as given
+    ambiguous (points that meet the demand to tolerance reach lower costs than the
+    exact optimum), which is not what a status can promise about.
+    """
     m, n = _shape(rng)
     m = max(m, 2)
     n = max(n, m)
@@ -151,7 +157,7 @@ def dependent_rows(rng: np.random.Generator) -> Case:
     combination = rng.normal(size=(m - base, base))
     A[base:] = combination @ A[:base]
     if rng.random() < 0.5:
-        A[base:] += 1e-10 * rng.normal(size=(m - base, n))
+        A[base:] += 1e-4 * rng.normal(size=(m - base, n))
     cost = _costs(rng, n)
     b, lower, upper = _feasible(rng, A, cost)
     return Case("dependent_rows", AllocationProblem(A, b, cost, lower, upper), True)
