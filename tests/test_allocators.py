@@ -20,11 +20,9 @@ from allocation import (
     available_allocators,
     make_allocator,
     register_allocator,
-    w_fixed,
 )
 
-EXACT = [name for name in available_allocators()
-         if name == "qp" or name.startswith(("qp:", "nlp:"))]
+EXACT = [name for name in available_allocators() if make_allocator(name).tags.exact]
 REQUIRED = {"wpi", "qp", "qp:osqp", "qp:clarabel", "qp:daqp", "nlp:ipopt"}
 GAP, RESIDUAL = 1e-6, 1e-8
 SLOW = settings(max_examples=40, deadline=None,
@@ -138,9 +136,15 @@ def test_wpi_is_the_closed_form_and_minimises_the_weighted_norm(problem):
         assert other @ (weights * other) > result.tau @ (weights * result.tau)
 
 
-def test_wpi_default_is_w_fixed_and_larger_weight_means_smaller_effort():
-    assert make_allocator("wpi").weights_for(12).tolist() == w_fixed().tolist()
-    assert w_fixed()[3] == 614.0
+def test_wpi_default_follows_the_cost_on_any_vehicle_and_larger_weight_means_smaller_effort():
+    # A random 12-actuator vehicle gets no robot's weights: the default is the problem's
+    # own cost (its tie-break), so with costs ones wpi is the least-norm solution.
+    rng = np.random.default_rng(3)
+    for n in (11, 12, 13):
+        A = rng.normal(size=(4, n))
+        problem = AllocationProblem(A, rng.normal(size=4), np.ones(n))
+        tau = make_allocator("wpi").allocate(problem).tau
+        np.testing.assert_allclose(tau, np.linalg.pinv(A) @ problem.b, atol=1e-12)
     A = np.array([[1.0, 1.0]])
     tau = make_allocator("wpi", weights=[1.0, 4.0]).allocate(
         AllocationProblem(A, [5.0], [1.0, 1.0])).tau
@@ -153,8 +157,8 @@ def test_wpi_rejects_bad_weights():
         with pytest.raises(ValueError, match=message):
             make_allocator("wpi", weights=weights)
     allocator = make_allocator("wpi", weights=[1.0, 2.0])
-    result = allocator.allocate(AllocationProblem([[1.0, 1.0, 1.0]], [1.0], [1.0, 1.0, 1.0]))
-    assert result.status is Status.FAILED and "weights" in result.info["error"]
+    with pytest.raises(ValueError, match="weights"):  # a misconfiguration, not a failure
+        allocator.allocate(AllocationProblem([[1.0, 1.0, 1.0]], [1.0], [1.0, 1.0, 1.0]))
 
 
 def test_wpi_on_unreachable_demand_is_the_weighted_least_squares():
