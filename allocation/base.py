@@ -84,8 +84,8 @@ class AllocatorTags:
 class Outcome(NamedTuple):
     """What ``_solve`` returns: the efforts, a status, solver details and, when the
     solver already computed them, ``problem.residual(tau)``,
-    ``problem.bound_violation(tau)`` and ``problem.objective(tau)`` (saves recomputing
-    them on the hot path)."""
+    ``problem.bound_violation(tau)``, ``problem.objective(tau)`` and
+    ``problem.demand_tolerance(tau)`` (saves recomputing them on the hot path)."""
 
     tau: np.ndarray
     status: Status
@@ -93,6 +93,7 @@ class Outcome(NamedTuple):
     residual: float | None = None
     bound_violation: float | None = None
     objective: float | None = None
+    demand_tolerance: float | None = None
 
 
 def demand_met(problem: AllocationProblem, residual: float,
@@ -233,7 +234,8 @@ class Allocator(ABC):
     def _timed(self, solve, problem: AllocationProblem,
                warm_start: np.ndarray | None) -> Allocation:
         start = perf_counter()
-        _check_call(problem, warm_start)
+        if warm_start is not None or type(problem) is not AllocationProblem:
+            _check_call(problem, warm_start)
         self._validate(problem)
         try:
             outcome = solve(problem, warm_start)
@@ -261,14 +263,18 @@ class Allocator(ABC):
         info = outcome.info
         if status is Status.OPTIMAL or status is Status.SUBOPTIMAL:
             # The claim is checked against the result: a controller acts on it.
-            if not demand_met(problem, residual, tau):
+            tolerance = outcome.demand_tolerance
+            if tolerance is None:
+                tolerance = problem.demand_tolerance(tau)
+            if not residual <= tolerance:
                 outcome = failed(problem, info, f"{self.name} claimed {status.value} with "
                                  f"demand residual {residual:.3g}")
                 tau, status = outcome.tau, Status.FAILED
                 residual = problem.residual(tau)
                 violation = problem.bound_violation(tau)
                 outcome = outcome._replace(objective=None)
-            elif not within_bounds(problem, violation):
+                info = outcome.info
+            elif violation != 0.0 and not within_bounds(problem, violation):
                 status = Status.BOUNDS_VIOLATED
         objective = outcome.objective
         if objective is None:

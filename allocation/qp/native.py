@@ -19,10 +19,10 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from ..base import Allocator, AllocatorTags, Outcome, demand_met
+from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
 from ..result import Status
-from ..settings import solver_settings
+from ..settings import RESIDUAL_TOL, solver_settings
 from .certificate import certifies
 from .formulation import recover, tie_break_cost
 from .kkt import clip_certify_measure
@@ -95,11 +95,13 @@ class FastQP(Allocator):
             # residual check proves the demand still met. DAQP's flag is not trusted
             # alone: its multipliers must prove the point optimal for the true cost (a
             # duality gap), all in one compiled pass.
-            residual, objective, proven = clip_certify_measure(
+            residual, scale, objective, proven = clip_certify_measure(
                 problem.A, problem.b, problem.cost, tau, y, problem.lower, problem.upper)
-            if demand_met(problem, residual, tau):
+            tolerance = RESIDUAL_TOL * scale
+            if residual <= tolerance:
                 if proven or certifies(problem, tau, y):
-                    return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective)
+                    return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective,
+                                   tolerance)
             else:
                 tau = None
         outcome = recover(problem, self._daqp, info, tau)
