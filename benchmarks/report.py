@@ -7,11 +7,13 @@ import io
 import json
 import platform
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+from allocation import Status
 
 PACKAGES = ("uvms-allocation", "numpy", "scipy", "qpsolvers", "daqp", "osqp", "clarabel",
             "casadi", "proxsuite", "quadprog", "piqp", "highspy", "matplotlib", "tqdm",
@@ -32,6 +34,28 @@ def package_versions() -> dict[str, str]:
 def percentile(values: Sequence[float], q: float) -> float:
     """The ``q``-th percentile of ``values``, NaN when empty."""
     return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+STATUS_HEADERS = ("optimal", "subopt", "bounds viol", "infeas", "failed")
+"""Table headers of the status counts (:func:`status_columns`), one per :class:`Status`."""
+_STATUS_ORDER = (Status.OPTIMAL, Status.SUBOPTIMAL, Status.BOUNDS_VIOLATED, Status.INFEASIBLE,
+                 Status.FAILED)
+
+
+def status_counts(statuses: Iterable[Status | str]) -> dict[str, int]:
+    """How many of each status (``Status`` or its value), by value, nonzero ones only, in
+    the order of :data:`STATUS_HEADERS`."""
+    values = [status.value if isinstance(status, Status) else str(status) for status in statuses]
+    return {status.value: values.count(status.value) for status in _STATUS_ORDER
+            if status.value in values}
+
+
+def status_columns(counts: dict[str, int] | None) -> list[object]:
+    """The table cells of :data:`STATUS_HEADERS` from :func:`status_counts` (0 for a status
+    that did not occur); ``"-"`` each when ``counts`` is None (a row with no statuses)."""
+    if counts is None:
+        return ["-"] * len(_STATUS_ORDER)
+    return [counts.get(status.value, 0) for status in _STATUS_ORDER]
 
 
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:

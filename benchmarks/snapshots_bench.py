@@ -9,15 +9,17 @@ Per allocator: the relative gap ``(f - f*) / max(f*, floor)`` of its objective
 ``f = sum_j tau_j^2`` to the reference ``f*`` of the same problem (median, p95, max,
 min; over the problems that have a reference; a negative gap means the allocator broke
 a bound to get below the bounded optimum). As in ``uvms-bench solvers``, ``f*`` is the
-least objective any exact allocator of the run (``qp``, ``qp:*``, ``nlp:*``) reached
-with status OPTIMAL, so an exact allocator that stops above the others shows a positive
-gap, ``qp`` included. Only when the run compares no exact allocator is ``qp`` run
-as well, untimed and unlisted, as the reference (``REFERENCE``). The largest
-residual ``|A tau - b|`` and bound violation, the counts per status, the time per
-call (median, p99) and the share of calls over the control-period budget (one
-determination for searching allocators such as ``taguchi``, one allocation for the
-others). Wall-clock times depend on the machine and its load; everything else is a
-function of the seeds alone.
+least objective any exact allocator of the run (``tags.exact``: ``qp``, ``qp:*``,
+``nlp:*``) reached with status OPTIMAL, so an exact allocator that stops above the
+others shows a positive gap, ``qp`` included. Only when the run compares no exact
+allocator is ``qp`` run as well, untimed and unlisted, as the reference
+(``REFERENCE``). The largest residual ``|A tau - b|`` and bound violation, the counts
+per status (optimal, suboptimal, bounds violated, infeasible, failed), the time per call
+(median, p99) and the share of calls over the control-period budget (one determination
+for searching allocators, ``tags.searching``: ``taguchi``; one allocation for the
+others). ``fixed`` and ``taguchi`` are the paper's set-up
+(:func:`benchmarks.options.make_named_allocator`). Wall-clock times depend on the machine and
+its load; everything else is a function of the seeds alone.
 """
 
 from __future__ import annotations
@@ -29,11 +31,19 @@ import zlib
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 import numpy as np
 
-from allocation import Allocation, AllocationProblem, Allocator, Status, make_allocator
+from allocation import (
+    Allocation,
+    AllocationProblem,
+    Allocator,
+    AllocatorTags,
+    Status,
+    make_allocator,
+)
 
 from .options import (
     add_scenario_arguments,
@@ -47,16 +57,31 @@ from .options import (
     scenario_overrides,
     settings,
 )
-from .report import format_table, percentile
+from .report import STATUS_HEADERS, format_table, percentile, status_columns, status_counts
 from .sweep import run_tasks
 
 REFERENCE = "qp"
 """The exact allocator run as the reference when the run compares no exact allocator."""
 
 
-def is_exact(name: str) -> bool:
-    """Whether ``name`` claims the exact optimum (``qp``, ``qp:*``, ``nlp:*``)."""
-    return name == "qp" or name.startswith(("qp:", "nlp:"))
+@cache
+def allocator_tags(name: str) -> AllocatorTags:
+    """The capability tags of the allocator called ``name`` (made once to read them:
+    construction is cheap, solvers are built on the first ``allocate``)."""
+    return make_named_allocator(name).tags
+
+
+def is_exact(allocator: Allocator | str) -> bool:
+    """Whether an allocator (or the one called so) claims certified optima: its
+    ``tags.exact`` (``qp``, ``qp:*``, ``nlp:*`` here), never its name."""
+    tags = allocator.tags if isinstance(allocator, Allocator) else allocator_tags(allocator)
+    return tags.exact
+
+
+def is_searching(allocator: Allocator | str) -> bool:
+    """Whether ``allocate`` is a search (judged on the search budget): ``tags.searching``."""
+    tags = allocator.tags if isinstance(allocator, Allocator) else allocator_tags(allocator)
+    return tags.searching
 
 
 def reference_names(names: Sequence[str]) -> list[str]:
@@ -89,6 +114,7 @@ class _Recorder(Allocator):
     def __init__(self, inner: Allocator, steps: Sequence[int]) -> None:
         self.inner = inner
         self.name = inner.name
+        self.tags = inner.tags
         self.steps = set(int(step) for step in steps)
         self.calls = 0
         self.problems: list[AllocationProblem] = []
@@ -140,13 +166,14 @@ def task_seed(task: SnapshotTask) -> int:
 def record_problems(task: SnapshotTask) -> tuple[list[AllocationProblem], list[float]]:
     """Run the closed loop with ``fixed`` and return the sampled problems and their times."""
     from models import load_params, simulate
+    from models.paper import fixed_allocator
 
     params = load_params(task.params, task.overrides)
     dt = float(params["simulation.plant_step"])
     steps_total = round(task.duration / dt) + 1
     rng = np.random.default_rng(task_seed(task))
     steps = np.sort(rng.choice(steps_total, size=min(task.count, steps_total), replace=False))
-    recorder = _Recorder(make_allocator("wpi"), steps)
+    recorder = _Recorder(fixed_allocator(params), steps)
     result = simulate(recorder, duration=task.duration, seed=task.seed, params=params)
     return recorder.problems, result.time[steps].tolist()
 
@@ -166,7 +193,7 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
     # nlp:* gets no thruster model here (unlike in the closed loop): every allocator
     # solves the same generalized problem, so that their objectives compare.
     allocators = {name: make_named_allocator(name) for name in task.allocators}
-    fallback = not any(is_exact(name) for name in allocators)
+    fallback = not any(is_exact(allocator) for allocator in allocators.values())
     reference = make_allocator(REFERENCE) if fallback else None
     out: dict[str, Any] = {"times": times,
                            "reference": {"objective": [], "status": []} if fallback else None,
@@ -203,7 +230,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s, budget = settings()["snapshots"], settings()["budget"]
     parser.add_argument("--allocators", default=None,
                         help="comma-separated names (default: every available allocator; "
-                             "'fixed' is wpi with W_fixed)")
+                             "'fixed' is wpi with W_fixed, 'taguchi' the paper's search)")
     parser.add_argument("--skip", default=None, metavar="NAMES",
                         help="comma-separated allocators to leave out, e.g. the slow "
                              "nlp:ipopt,qp:clarabel")
@@ -221,7 +248,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--search-budget-ms", type=positive_float,
                         default=1e3 * budget["search_s"],
                         help="budget of one determination of a searching allocator "
-                             f"({', '.join(budget['searching'])}), ms "
+                             "(tags.searching: taguchi), ms "
                              f"(default {1e3 * budget['search_s']:g})")
     add_sweep_arguments(parser)
 
@@ -282,14 +309,12 @@ def summarize_snapshots(tasks: Sequence[SnapshotTask], results: Sequence[dict], 
         reference = np.where(status == Status.OPTIMAL.value,
                              np.minimum(reference, objective), reference)
     optimal = np.isfinite(reference)
-    searching = settings()["budget"]["searching"]
     allocators = {}
     for name in names:
         pooled = pooled_all[name]
         gaps = ((pooled["objective"][optimal] - reference[optimal])
                 / np.maximum(reference[optimal], gap_floor))
-        statuses = pooled["status"].tolist()
-        budget = search_budget_s if name in searching else budget_s
+        budget = search_budget_s if is_searching(name) else budget_s
         times = pooled["time_s"]
         allocators[name] = {
             "exact": is_exact(name),
@@ -298,8 +323,7 @@ def summarize_snapshots(tasks: Sequence[SnapshotTask], results: Sequence[dict], 
             "gap_min": float(gaps.min()) if gaps.size else float("nan"),
             "residual_max": float(pooled["residual"].max()),
             "bound_violation_max": float(pooled["bound_violation"].max()),
-            "status_counts": {status.value: statuses.count(status.value) for status in Status
-                              if statuses.count(status.value)},
+            "status_counts": status_counts(pooled["status"].tolist()),
             "time_median_s": float(np.median(times)), "time_p99_s": percentile(times, 99),
             "budget_s": budget, "over_budget_share": float(np.mean(times > budget)),
         }
@@ -315,13 +339,12 @@ def print_snapshots(report: dict[str, Any], header: str) -> None:
     for name, e in report["allocators"].items():
         counts = e["status_counts"]
         rows.append([name, e["gap_median"], e["gap_p95"], e["gap_max"], e["residual_max"],
-                     e["bound_violation_max"], counts.get("optimal", 0),
-                     counts.get("suboptimal", 0), counts.get("infeasible", 0),
-                     counts.get("failed", 0), 1e6 * e["time_median_s"], 1e6 * e["time_p99_s"],
+                     e["bound_violation_max"], *status_columns(counts),
+                     1e6 * e["time_median_s"], 1e6 * e["time_p99_s"],
                      1e3 * e["budget_s"], 100.0 * e["over_budget_share"]])
     print(format_table(["allocator", "gap med", "gap p95", "gap max", "residual max",
-                        "bound viol max", "optimal", "subopt", "infeas", "failed",
-                        "median us", "p99 us", "budget ms", "over budget %"], rows))
+                        "bound viol max", *STATUS_HEADERS, "median us", "p99 us", "budget ms",
+                        "over budget %"], rows))
 
 
 def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
