@@ -11,9 +11,11 @@ import csv
 import json
 
 import matplotlib.image
+import numpy as np
 import pytest
 
-from allocation import available_allocators
+from allocation import Status, available_allocators, make_allocator
+from benchmarks import problems as problem_sets
 from benchmarks.cli import main
 
 FAST_TURN = ["--set", "trajectory.speed_deg_per_s=90", "--no-progress"]
@@ -118,6 +120,120 @@ def test_default_scenario_is_paper(tmp_path, capsys):
     _check_pngs(report["valve"]["plots"])
 
 
+STATUS_HEADER = ("optimal", "subopt", "bounds viol", "infeas", "failed")
+
+
+@pytest.mark.parametrize(("problems", "count"), [
+    ("uvms", 12), ("bluerov2_heavy", 40), ("hexarotor", 40), ("families", 26)])
+def test_solvers_problem_sets(tmp_path, capsys, problems, count):
+    out = _run(capsys, "solvers", "--problems", problems, "--count", str(count), "--repeat", "1",
+               "--allocators", "qp,wpi,taguchi,qp:daqp", "--json", str(tmp_path / "r.json"))
+    report = _json(tmp_path / "r.json")
+    assert report["problems"] == problems and report["count"] == count
+    assert report["config"]["problems"] == problems
+    assert f"(--problems {problems}, seed 0)" in out
+    header = next(line for line in out.splitlines() if line.startswith("allocator"))
+    assert all(word in header for word in STATUS_HEADER)
+    assert "qp / daqp direct:" in out and "wpi / numpy closed form:" in out
+    assert set(report["exact"]) == {"qp", "qp:daqp"}  # by tags, not names
+    entries = report["allocators"]
+    for name in ("qp", "wpi", "taguchi", "qp:daqp"):
+        assert sum(entries[name]["status_counts"].values()) == count
+        assert name in out
+    qp = entries["qp"]["status_counts"]
+    if problems != "families":
+        # A real run's statuses on the vehicles: the exact default never fails nor breaks
+        # a bound; the bound-blind pseudoinverse says so when it breaks one.
+        assert qp.get("failed", 0) == 0 and qp.get("bounds_violated", 0) == 0
+        assert qp.get("optimal", 0) + qp.get("infeasible", 0) == count
+        assert entries["qp"]["bound_violation_max"] <= 1e-9 * 50
+    if problems in ("bluerov2_heavy", "hexarotor"):
+        assert entries["wpi"]["status_counts"].get("bounds_violated", 0) > 0
+        assert entries["wpi"]["status_counts"].get("optimal", 0) == 0
+
+
+@pytest.mark.parametrize("problems", ["bluerov2_heavy", "hexarotor"])
+def test_wpi_reports_broken_bounds_on_the_vehicles(problems):
+    generated = problem_sets.PROBLEM_SETS[problems].generate(60, 1)
+    wpi, qp = make_allocator("wpi"), make_allocator("qp")
+    statuses = []
+    for problem in generated:
+        result = wpi.allocate(problem)
+        statuses.append(result.status)
+        broken = result.bound_violation > 1e-9 * problem.bound_scale
+        assert not (broken and result.success), (result.status, result.bound_violation)
+        if broken and result.residual <= 1e-8 * problem.demand_scale:
+            assert result.status is Status.BOUNDS_VIOLATED
+        exact = qp.allocate(problem)
+        assert exact.status in (Status.OPTIMAL, Status.INFEASIBLE), exact.info
+        assert exact.bound_violation <= 1e-9 * problem.bound_scale
+    assert Status.BOUNDS_VIOLATED in statuses and Status.SUBOPTIMAL in statuses
+
+
+def test_problem_sets_are_seeded_and_mixed():
+    for name, chosen in problem_sets.PROBLEM_SETS.items():
+        first, again = chosen.generate(5, 3), chosen.generate(5, 3)
+        assert all(np.array_equal(a.A, b.A) and np.array_equal(a.b, b.b)
+                   for a, b in zip(first, again, strict=True)), name
+        assert not np.array_equal(first[0].b, chosen.generate(5, 4)[0].b), name
+    qp = make_allocator("qp")
+    for name in ("bluerov2_heavy", "hexarotor"):
+        generated = problem_sets.PROBLEM_SETS[name].generate(300)
+        results = [qp.allocate(problem) for problem in generated]
+        unreachable = sum(result.status is Status.INFEASIBLE for result in results)
+        active = sum(result.status is Status.OPTIMAL and bool(np.any(
+            (result.tau <= problem.lower + 1e-7 * problem.bound_scale)
+            | (result.tau >= problem.upper - 1e-7 * problem.bound_scale)))
+            for result, problem in zip(results, generated, strict=True))
+        # Most reachable, some with an active bound at the optimum, a few unreachable.
+        assert 0 < unreachable <= 30, (name, unreachable)
+        assert active >= 15, (name, active)
+
+
+def test_bluerov2_heavy_matrix_reproduces_ardusub_factors():
+    A = problem_sets.bluerov2_matrix()
+    F = problem_sets.bluerov2_factors()  # (8 motors, 6 axes): surge sway heave roll pitch yaw
+    assert A.shape == (6, 8)
+    c = np.cos(np.radians(45.0))
+    # ArduSub SUB_FRAME_VECTORED_6DOF: motor 1 forward -1, lateral +1, yaw +1; motor 5 roll
+    # +1, pitch -1, throttle -1; motors 1-4 horizontal, 5-8 vertical.
+    assert F[0].tolist() == [-1.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    assert F[4].tolist() == [0.0, 0.0, -1.0, 1.0, -1.0, 0.0]
+    np.testing.assert_allclose(A[0], c * np.array([-1, -1, 1, 1, 0, 0, 0, 0]))
+    np.testing.assert_allclose(A[2], [0, 0, 0, 0, -1, -1, -1, -1])
+    assert not A[[0, 1, 5]][:, 4:].any() and not A[[2, 3, 4]][:, :4].any()
+    # Every axis is balanced (each factor column sums to zero but heave's), and the axes are
+    # orthogonal with equal norms, so ArduSub's mixer is A's minimum-norm inverse, axis by axis.
+    sums = F.sum(axis=0)
+    assert sums.tolist() == [0.0, 0.0, -4.0, 0.0, 0.0, 0.0]
+    np.testing.assert_allclose(F.T @ F, 4.0 * np.eye(6))
+    scales = problem_sets.bluerov2_axis_scales()
+    np.testing.assert_allclose(np.linalg.pinv(A), F / (4.0 * scales), atol=1e-12)
+    np.testing.assert_allclose(scales[5], (0.156 + 0.111) * c)
+    data = problem_sets._data("bluerov2_heavy")
+    assert tuple(data["demand"]["axes"]) == problem_sets.BLUEROV2_AXES
+    problem = problem_sets.bluerov2_heavy_problems(1)[0]
+    assert problem.lower.tolist() == [-40.0] * 8 and problem.upper.tolist() == [50.0] * 8
+
+
+def test_hexarotor_matrix_reproduces_px4_and_arducopter():
+    A = problem_sets.hexarotor_matrix()
+    assert A.shape == (4, 6)
+    np.testing.assert_array_equal(A[3], np.ones(6))  # thrust row: Ct = 1 per motor
+    # PX4 hex_x.toml and ArduCopter's HEXA X (roll cos(angle + 90), pitch cos(angle), yaw
+    # +-1 for CCW / CW, times Cm = 0.05) give the same rows.
+    arducopter = problem_sets._data("hexarotor")["arducopter"]
+    angle = np.radians(arducopter["angle_deg"])
+    np.testing.assert_allclose(A[0], np.cos(angle + np.pi / 2), atol=1e-6)
+    np.testing.assert_allclose(A[1], np.cos(angle), atol=1e-6)
+    np.testing.assert_allclose(A[2], 0.05 * np.array(arducopter["yaw_factor"]))
+    # Balanced: equal commands give pure thrust; three motors spin each way.
+    np.testing.assert_allclose(A[:3].sum(axis=1), 0.0, atol=1e-6)
+    np.testing.assert_allclose(A @ np.full(6, 0.5), [0, 0, 0, 3], atol=1e-6)
+    problem = problem_sets.hexarotor_problems(1)[0]
+    assert problem.lower.tolist() == [0.0] * 6 and problem.upper.tolist() == [1.0] * 6
+
+
 @pytest.mark.parametrize("argv", [
     ["solvers", "--count", "4", "--repeat", "1", "--allocators", "qp,wpi,qp:daqp"],
     ["taguchi", "--count", "3", "--repeat", "1"],
@@ -166,6 +282,10 @@ def test_dask_matches_process_pool(tmp_path, capsys):
     (["snapshots", "--csv", "/"], "is a directory"),
     (["--plots", "/proc/no-such/figures"], "cannot write in directory"),
     (["solvers", "--seed", "-1"], "--seed"),
+    (["solvers", "--problems", "mars"], "--problems: unknown problem set 'mars'; available: "
+                                        "uvms, bluerov2_heavy, hexarotor, families"),
+    (["solvers", "--problems", "hexarotor", "--allocators", "fixed"],
+     "applies only to --problems uvms"),
 ])
 def test_bad_input_one_line_exit_2(capsys, argv, message):
     assert main(argv) == 2
