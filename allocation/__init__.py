@@ -19,7 +19,6 @@ from .base import (
 from .problem import ActuatorSet, AllocationProblem
 from .registry import available_allocators, make_allocator, register_allocator
 from .result import Allocation, Status
-from .settings import w_fixed
 from .wpi import WeightedPseudoinverse, validate_weights, weighted_pseudoinverse
 
 __all__ = [
@@ -40,6 +39,5 @@ __all__ = [
     "set_strict",
     "strict_mode",
     "validate_weights",
-    "w_fixed",
     "weighted_pseudoinverse",
 ]

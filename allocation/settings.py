@@ -7,22 +7,12 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-import numpy as np
-
 
 @cache
 def defaults() -> dict[str, Any]:
     """The parsed ``allocation/data/defaults.toml``."""
     text = resources.files("allocation").joinpath("data/defaults.toml").read_text()
     return tomllib.loads(text)
-
-
-@cache
-def w_fixed() -> np.ndarray:
-    """The paper's fixed weighting matrix diagonal W_fixed, shape (12,), read-only."""
-    weights = np.array(defaults()["wpi"]["w_fixed"], dtype=float)
-    weights.setflags(write=False)
-    return weights
 
 
 def solver_settings(backend: str) -> dict[str, Any]:

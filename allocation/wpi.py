@@ -5,7 +5,15 @@ With ``W = diag(w)``, ``w > 0``::
     tau = W^-1 A^T (A W^-1 A^T)^-1 b
 
 is the minimiser of ``tau^T W tau`` subject to ``A tau = b`` (paper, Eq. 19). A larger
-``w_i`` gives a smaller ``|tau_i|``; only ratios of weights matter. Bounds are ignored.
+``w_i`` gives a smaller ``|tau_i|``; only ratios of weights matter. Bounds are ignored:
+a result outside them is reported as ``Status.BOUNDS_VIOLATED``, never as a success.
+
+Default weights (no vehicle is known here): the actuator set's
+:attr:`~allocation.problem.ActuatorSet.tie_break_cost`, i.e. ``cost`` where it is
+positive, ``1e-9 * max(cost)`` where it is zero, 1 everywhere if every cost is zero.
+With ``W = diag(tie_break_cost)`` the rule is the unbounded minimiser of the problem's
+own (tie-broken) cost. The paper's fixed matrix ``W_fixed`` of the UVMS is
+:func:`models.paper.w_fixed` (the ``fixed`` baseline there).
 """
 
 from __future__ import annotations
@@ -13,10 +21,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-from .base import Allocator, Outcome, demand_met
-from .problem import AllocationProblem
+from .base import Allocator, AllocatorTags, Outcome, demand_met
+from .problem import ActuatorSet, AllocationProblem
 from .result import Status
-from .settings import w_fixed
 
 
 def validate_weights(weights, n: int, name: str = "weights") -> np.ndarray:
@@ -126,31 +133,48 @@ class WeightedPseudoinverse(Allocator):
     Parameters
     ----------
     weights : array_like, shape (n,), optional
-        Positive weights. Default: the paper's ``W_fixed`` when ``n == 12``, ones
-        (the unweighted minimum-norm solution) otherwise.
+        Positive, finite weights; they fix ``n``: :meth:`allocate` on a problem of
+        another size raises ValueError. Default, per problem: its actuator set's
+        ``tie_break_cost`` (``cost`` where positive, ``1e-9 * max(cost)`` where zero, 1
+        if every cost is zero), so that the default rule is the unbounded optimum of the
+        problem's own cost, whatever its size.
 
-    Status is SUBOPTIMAL when the demand is met (the rule does not prove optimality of
-    the problem's cost, nor respect its bounds), INFEASIBLE when ``b`` is outside the
-    range of ``A`` (``tau`` is then the weighted least-squares solution).
+    Status: SUBOPTIMAL when the demand is met within the bounds (the rule proves no
+    optimality under bounds); BOUNDS_VIOLATED when the demand is met but ``tau`` leaves
+    the bounds (the rule does not see them; assigned by the base class); INFEASIBLE when
+    ``b`` is outside the range of ``A`` (``tau`` is then the weighted least-squares
+    solution, which may also leave the bounds).
     """
 
     name = "wpi"
+    tags = AllocatorTags(respects_bounds=False)
 
     def __init__(self, weights=None) -> None:
         self.weights = None if weights is None else validate_weights(weights, np.size(weights))
         if self.weights is not None and self.weights.ndim != 1:
             raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
 
-    def weights_for(self, n: int) -> np.ndarray:
-        """The weights used on a problem with ``n`` actuators."""
+    def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
+        """The weights used on ``problem`` (or on any problem of this actuator set).
+
+        Raises
+        ------
+        ValueError
+            If fixed ``weights`` were given with another length than the problem's ``n``.
+        """
+        actuators = problem.actuators if isinstance(problem, AllocationProblem) else problem
         if self.weights is not None:
-            if self.weights.shape != (n,):
-                raise ValueError(f"weights have {self.weights.size} entries, problem has {n}")
+            if self.weights.shape != (actuators.n,):
+                raise ValueError(f"weights have {self.weights.size} entries, problem has "
+                                 f"{actuators.n} actuators")
             return self.weights
-        return w_fixed() if n == 12 else np.ones(n)
+        return actuators.tie_break_cost
+
+    def _validate(self, problem: AllocationProblem) -> None:
+        self.weights_for(problem)
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        weights = self.weights_for(problem.n)
+        weights = self.weights_for(problem)
         return pseudoinverse_outcome(problem, weights, {"solver": self.name, "weights": weights})
 
 

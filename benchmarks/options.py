@@ -16,12 +16,12 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-from allocation import Allocator, available_allocators, make_allocator
+from allocation import Allocator, available_allocators
 
 from .sweep import default_workers
 
 FIXED = "fixed"
-"""The paper's baseline allocator: ``wpi`` with ``W_fixed`` (as in :mod:`models`)."""
+"""The paper's baseline allocator: ``wpi`` with ``W_fixed`` (:mod:`models.paper`)."""
 
 
 @cache
@@ -31,8 +31,13 @@ def settings() -> dict[str, Any]:
 
 
 def make_named_allocator(name: str, **options: Any) -> Allocator:
-    """``make_allocator(name)``, with ``fixed`` meaning ``wpi`` and its ``W_fixed``."""
-    return make_allocator("wpi" if name == FIXED else name, **options)
+    """The allocator called ``name`` on the UVMS: ``fixed`` and ``taguchi`` are the
+    paper's set-up (:func:`models.paper.make_paper_allocator`: ``wpi`` with ``W_fixed``;
+    the search from ``W_fixed`` on the joint torques with ``L27``), every other name
+    :func:`allocation.make_allocator`'s, with ``options``."""
+    from models.paper import make_paper_allocator
+
+    return make_paper_allocator(name, **options)
 
 
 def positive_int(text: str) -> int:

@@ -1,6 +1,7 @@
 """``uvms-bench taguchi``: the paper's Taguchi search against the exact optimum.
 
 On the seeded UVMS-shaped problems of ``uvms-bench solvers``, per mode of the search
+(the paper's set-up, :func:`models.paper.taguchi_allocator`)
 and for ``W_fixed`` alone (``wpi``): microseconds per determination (one
 ``allocate``: the rounds plus applying the weights), the relative gap of its ``y``
 (sum of squared joint torques) to the exact optimum of the same objective from
@@ -23,9 +24,10 @@ from time import perf_counter
 
 import numpy as np
 
-from allocation import AllocationProblem, make_allocator, w_fixed
+from allocation import AllocationProblem, make_allocator
 from allocation.base import within_bounds
 from allocation.wpi import weighted_pseudoinverse
+from models.paper import fixed_allocator, taguchi_allocator, w_fixed
 from taguchi import TaguchiAllocator
 
 from .options import add_problem_set_arguments
@@ -116,8 +118,9 @@ def run(args: argparse.Namespace) -> dict:
     reachable = [i for i, ok in enumerate(bounded_ok) if ok]
     everyone = list(range(len(problems)))
 
-    allocators = {name: make_allocator("taguchi", **options) for name, options in MODES.items()}
-    allocators[FIXED] = make_allocator("wpi")
+    # The paper's set-up (models.paper: start W_fixed, y = the joints, L27), per mode.
+    allocators = {name: taguchi_allocator(**options) for name, options in MODES.items()}
+    allocators[FIXED] = fixed_allocator()
     names = [*allocators, *LOOPS]
     loops = {LOOP_NUMPY: _loop_numpy, LOOP_LIBRARY: _loop_library}
     times: dict[str, list[float]] = {name: [] for name in names}

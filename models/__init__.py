@@ -4,7 +4,9 @@
 >>> simulate("fixed", duration=30.0).summary["max_abs_tau"]      # doctest: +SKIP
 
 Allocators are used only through :mod:`allocation`'s interface (by registry name, or an
-:class:`allocation.Allocator`); ``"fixed"`` is ``wpi`` with the paper's ``W_fixed``.
+:class:`allocation.Allocator`). The paper's allocation set-up for this vehicle (its
+``W_fixed``, the joints of its objective, its Taguchi settings) is :mod:`models.paper`:
+by name, ``"fixed"`` is ``wpi`` with ``W_fixed`` and ``"taguchi"`` the paper's search.
 """
 
 from .controller import Controller, allocation_bounds, valve_friction
@@ -30,9 +32,19 @@ from .model import (
     reduced_dynamics,
     tool_pose,
 )
+from .paper import (
+    FIXED,
+    PAPER_ALLOCATORS,
+    TAGUCHI,
+    counted_joints,
+    fixed_allocator,
+    make_paper_allocator,
+    taguchi_allocator,
+    w_fixed,
+)
 from .params import Params, default_params_dict, load_params
 from .plant import Plant
-from .simulation import FIXED, SimulationResult, make_run_allocator, simulate, summarize
+from .simulation import SimulationResult, make_run_allocator, simulate, summarize
 from .thrusters import COMMAND_NAMES, ThrusterActuatorModel, ThrusterModel
 from .trajectory import DesiredTrajectory, desired_trajectory, minimum_norm_path, valve_profile
 
@@ -40,8 +52,10 @@ __all__ = [
     "ACTUATOR_NAMES",
     "COMMAND_NAMES",
     "FIXED",
+    "PAPER_ALLOCATORS",
     "Q_ALL_NAMES",
     "Q_U_NAMES",
+    "TAGUCHI",
     "ConfigurationError",
     "Controller",
     "DesiredTrajectory",
@@ -63,15 +77,20 @@ __all__ = [
     "compute_kinematics",
     "configuration",
     "constraint_jacobians",
+    "counted_joints",
     "default_params_dict",
     "desired_trajectory",
+    "fixed_allocator",
     "load_params",
+    "make_paper_allocator",
     "make_run_allocator",
     "minimum_norm_path",
     "reduced_dynamics",
     "simulate",
     "summarize",
+    "taguchi_allocator",
     "tool_pose",
     "valve_friction",
     "valve_profile",
+    "w_fixed",
 ]

@@ -2,7 +2,8 @@
 
 Every number the model uses comes from a :class:`Params`. A parameter set is valid
 when it has exactly the keys of the shipped file (none missing, none unknown), each
-with the same kind of value (bool, number, or list of numbers of the same length).
+with the same kind of value (bool, number, list of numbers of the same length, or
+string).
 
 >>> p = load_params()
 >>> p["geometry.grasp_radius"]
@@ -75,7 +76,7 @@ def _validate(tree: Mapping[str, Any], source: str) -> dict[str, Any]:
                     else f"a {expected[0]}")
             raise ParameterError(f"{source}: key {name!r} must be {what}, got {value!r}")
         items = value if isinstance(value, list) else [value]
-        if expected[0] != "bool":
+        if expected[0] in ("number", "list"):
             for item in items:
                 if isinstance(item, bool) or not isinstance(item, int | float):
                     raise ParameterError(f"{source}: key {name!r} must be numeric, got {value!r}")
@@ -94,7 +95,8 @@ _POSITIVE = (
     "thrusters.max_tilt_deg", "thrusters.max_tilt_rate_deg_per_s", "control.kp", "control.kd",
     "control.joint_torque_max", "control.search_period", "simulation.plant_step",
     "simulation.diverged_position", "simulation.diverged_angle_deg",
-    "plant.joint_friction.stribeck_velocity", "plant.backlash.load_scale",
+    "plant.joint_friction.stribeck_velocity", "plant.backlash.load_scale", "paper.w_fixed",
+    "paper.taguchi.iterations", "paper.taguchi.d0", "paper.taguchi.s_scale",
 )
 _NON_NEGATIVE = (
     "vehicle.added_mass", "vehicle.added_inertia_z", "vehicle.linear_drag", "links.added_mass",
@@ -120,6 +122,17 @@ def _check_ranges(flat: Mapping[str, Any], source: str) -> None:
     ramp_angle = flat["trajectory.ramp_time"] * flat["trajectory.speed_deg_per_s"]
     if ramp_angle > flat["trajectory.turn_deg"]:
         raise ParameterError(f"{source}: key 'trajectory.ramp_time' is too long for the turn")
+    counted = flat["paper.counted"]
+    if any(isinstance(i, float) or not 0 <= i < 12 for i in counted) \
+            or len(set(counted)) != len(counted):
+        raise ParameterError(f"{source}: key 'paper.counted' must hold distinct integer "
+                             f"actuator indices in 0..11, got {counted!r}")
+    for name in ("paper.taguchi.d0", "paper.taguchi.s_scale"):
+        if not flat[name] < 1:
+            raise ParameterError(f"{source}: key {name!r} must be in (0, 1), got {flat[name]!r}")
+    if isinstance(flat["paper.taguchi.iterations"], float):
+        raise ParameterError(f"{source}: key 'paper.taguchi.iterations' must be an integer, "
+                             f"got {flat['paper.taguchi.iterations']!r}")
 
 
 class Params(Mapping[str, Any]):

@@ -20,13 +20,11 @@ from allocation import Allocator, Status, make_allocator
 from .controller import Controller
 from .errors import DivergenceError
 from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel
+from .paper import PAPER_ALLOCATORS
 from .params import Params, load_params
 from .plant import Plant
 from .thrusters import COMMAND_NAMES, ThrusterActuatorModel
 from .trajectory import desired_trajectory
-
-FIXED = "fixed"
-"""The paper's baseline: ``make_allocator("wpi")`` with its default ``W_fixed``."""
 
 
 @dataclass(frozen=True)
@@ -103,10 +101,13 @@ def make_run_allocator(allocator: str | Allocator, params: Params,
                        options: Mapping[str, Any] | None = None) -> tuple[Allocator, str]:
     """The allocator of a run and its label.
 
-    ``"fixed"`` is ``make_allocator("wpi")`` (the paper's ``W_fixed``); ``"nlp:..."``
-    names get the thruster model (:class:`~models.thrusters.ThrusterActuatorModel`) and
-    ``dt`` = the plant step unless ``options`` say otherwise; every other name goes to
-    :func:`allocation.make_allocator` with ``options``.
+    ``"fixed"`` and ``"taguchi"`` are the paper's set-up for this UVMS
+    (:data:`models.paper.PAPER_ALLOCATORS`: ``wpi`` with ``W_fixed``; the search from
+    ``W_fixed`` on the joint torques with ``L27``), with ``options`` on top. Every other
+    name goes to :func:`allocation.make_allocator` with ``options``; an allocator whose
+    tags say it takes an actuator model (``takes_actuator_model``, e.g. ``nlp:ipopt``)
+    also gets the thruster model (:class:`~models.thrusters.ThrusterActuatorModel`) and
+    ``dt`` = the plant step unless ``options`` say otherwise.
     """
     options = dict(options or {})
     if isinstance(allocator, Allocator):
@@ -115,12 +116,17 @@ def make_run_allocator(allocator: str | Allocator, params: Params,
         return allocator, allocator.name
     if not isinstance(allocator, str):
         raise ValueError(f"allocator must be a registry name or an Allocator, got {allocator!r}")
-    if allocator == FIXED:
-        return make_allocator("wpi", **options), FIXED
-    if allocator.startswith("nlp"):
-        options.setdefault("actuator_model", ThrusterActuatorModel(params))
+    factory = PAPER_ALLOCATORS.get(allocator)
+    if factory is not None:
+        return factory(params, **options), allocator
+    made = make_allocator(allocator, **options)
+    if made.tags.takes_actuator_model and "actuator_model" not in options:
+        # Made once to read its tags; made again with the model (construction is cheap:
+        # solvers are built on the first allocate).
+        options["actuator_model"] = ThrusterActuatorModel(params)
         options.setdefault("dt", float(params["simulation.plant_step"]))
-    return make_allocator(allocator, **options), allocator
+        made = make_allocator(allocator, **options)
+    return made, allocator
 
 
 def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 0,
@@ -133,7 +139,8 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     ----------
     allocator : str or Allocator
         Any name of :func:`allocation.available_allocators`, or ``"fixed"``; or an
-        allocator object.
+        allocator object. ``"fixed"`` and ``"taguchi"`` run the paper's set-up
+        (:mod:`models.paper`); see :func:`make_run_allocator`.
     duration : float
         Run length (s); the turn (24.5 s by default) is centred in it.
     seed : int

@@ -5,6 +5,10 @@
 >>> result = allocator.allocate(problem)      # one determination, its weights applied
 >>> result = allocator.reallocate(problem)    # the last weights again, no search
 
+The defaults know no vehicle: start weights, objective and orthogonal array derive
+from the problem (see :class:`TaguchiAllocator`); the paper's UVMS set-up is
+:func:`models.paper.taguchi_allocator`.
+
 A controller determines every 50 ms with :meth:`~allocation.base.Allocator.allocate` and
 allocates every control step with :meth:`~allocation.base.Allocator.reallocate`.
 """
@@ -17,9 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from allocation.base import Allocator, Outcome
+from allocation.base import Allocator, AllocatorTags, Outcome
 from allocation.problem import AllocationProblem
-from allocation.settings import w_fixed
 from allocation.wpi import pseudoinverse_outcome, validate_weights, weighted_pseudoinverse
 
 from .arrays import basic_factors, smallest_array_for
@@ -39,10 +42,9 @@ def _numba_available() -> bool:
 
 
 class _Plan(NamedTuple):
-    """Per-size constants: the search's, and the start of a reset determination."""
+    """Per-size constants: the search's, and the start widths of a reset determination."""
 
     search: SearchPlan
-    start_weights: np.ndarray
     start_d: np.ndarray
 
 
@@ -60,10 +62,26 @@ class TaguchiAllocator(Allocator):
 
     One :meth:`allocate` runs one determination (``iterations`` rounds of the
     orthogonal array's experiments, see :mod:`taguchi.search`) and applies its weights:
-    ``tau = W^-1 A^T (A W^-1 A^T)^-1 b``. :meth:`reallocate` applies the last
-    determined weights without searching (before any determination: the start
-    weights). The defaults are the paper's (``data/taguchi.toml``); every departure
-    from it is an option.
+    ``tau = W^-1 A^T (A W^-1 A^T)^-1 b``. :meth:`reallocate` applies the last weights
+    determined for the problem's size without searching. The search settings default to
+    the paper's (``data/taguchi.toml``); everything that depends on the vehicle derives
+    from the problem, by one rule for every size ``n``:
+
+    * start weights: the actuator set's ``tie_break_cost`` (``cost`` where positive,
+      ``1e-9 * max(cost)`` where zero, 1 if every cost is zero; the weights of the
+      unbounded optimum of the problem's own cost);
+    * objective: ``y = sum_i cost_i tau_i^2``;
+    * array: the smallest 3-level orthogonal array with a column per actuator
+      (``L3`` for 1, ``L9`` for 2..4, ``L27`` for 5..13, ``L81`` for 14..40, ...).
+
+    The paper's set-up for its UVMS (start ``W_fixed``, ``y`` = the six squared joint
+    torques, ``L27``) is :func:`models.paper.taguchi_allocator`.
+
+    One object handles problems of any size, in any order: the per-size constants are
+    built once per ``n``, and the last determined weights (and widths) are kept per
+    ``n``. :meth:`allocate` on a size not seen before starts from that problem's start
+    weights; :meth:`reallocate` on a size never determined applies that problem's start
+    weights.
 
     Parameters
     ----------
@@ -73,31 +91,34 @@ class TaguchiAllocator(Allocator):
         Initial search width of every variable, in (0, 1) [paper].
     s_scale : float, default 0.5
         Factor on a variable's width when its best level is O (type M), in (0, 1) [paper].
-    array : str, default "L27"
-        Orthogonal array (``"L9"``, ``"L27"``, ``"L81"``, ...; variable ``i`` on column
-        ``i``), or ``"auto"``: the smallest one with a column per actuator.
+    array : str, default "auto"
+        ``"auto"``: the smallest orthogonal array with a column per actuator, chosen per
+        problem size (``L27`` for the paper's 12). Or a fixed array, ``"L9"``,
+        ``"L27"``, ``"L81"``, ... (variable ``i`` on column ``i``): problems with more
+        actuators than its columns then raise ValueError at :meth:`allocate`.
     counted : sequence of int or "cost", optional
-        Actuators whose squared efforts sum to ``y``. Default: the paper's six joints
-        (indices 6..11) when ``n == 12``, else the problem's cost
-        (``y = sum cost_i tau_i^2``); ``"cost"`` always uses the cost.
+        Indices of the actuators whose squared efforts sum to ``y`` (``y = sum_{i in
+        counted} tau_i^2``, the paper's Eq. 30 form). Default (None, or ``"cost"``):
+        ``y = sum_i cost_i tau_i^2`` with the problem's cost.
     reset : {True, False, "weights"}, default True
-        Start of each determination. True: ``initial_weights`` and ``d0`` (the
+        Start of each determination. True: the start weights and ``d0`` (the
         paper's: the extremes it reports need it). False: carry over the last
-        determination's applied weights and widths (widths then only shrink, so the
-        search freezes over time). ``"weights"``: carry over the weights, restart the
-        widths at ``d0`` (a warm start of ours).
+        determination's applied weights and widths of the same size (widths then only
+        shrink, so the search freezes over time). ``"weights"``: carry over the weights,
+        restart the widths at ``d0`` (a warm start of ours).
     deadline : float, optional
         Seconds: no further round starts once a determination has run this long; the
         weights so far are applied. At least one round always runs.
     objective : {"paper", "limit_aware"}, default "paper"
-        ``"paper"``: ``y`` = sum of squared counted efforts (Eq. 30), bounds ignored.
+        ``"paper"``: ``y`` as ``counted`` says (Eq. 30), bounds ignored.
         ``"limit_aware"`` (ours): ``y + penalty * sum of squared excess over the
         problem's bounds``, all actuators.
     penalty : float, optional
         The ``limit_aware`` penalty, > 0; default from ``data/taguchi.toml`` (1e3).
     initial_weights : array_like, shape (n,), optional
-        Start weights, positive and finite. Default ``W_fixed`` when ``n == 12``, else
-        ones. Fixes ``n``: problems of another size then fail.
+        Start weights, positive and finite, instead of the problem's
+        ``tie_break_cost``. They fix ``n``: :meth:`allocate` on a problem of another
+        size raises ValueError.
     engine : {"auto", "numpy", "numba"}, default "auto"
         How a determination is computed: ``"numpy"`` vectorised rounds (one batched
         pseudoinverse per round), ``"numba"`` the compiled kernel of
@@ -107,20 +128,21 @@ class TaguchiAllocator(Allocator):
         Which weights a determination applies. False (the paper's): the last update's
         weights, ``info["weights"][-1]``, never themselves an experiment. True (ours):
         whichever has the least ``y`` among those and every experiment of the rounds;
-        round 1's all-I experiment is ``W_fixed`` scaled (when all widths are equal), so
-        this is never worse than ``W_fixed`` in ``y``.
+        round 1's all-I experiment is the start weights scaled (when all widths are
+        equal), so this is never worse than the start weights in ``y``.
 
     Raises
     ------
     ValueError
         At construction, naming the option: non-positive or non-finite weights, ``d0``
         or ``s_scale`` outside (0, 1), unknown ``array``, ``array`` with fewer columns
-        than ``initial_weights`` or the largest ``counted`` index needs, ``iterations``
-        < 1, a bad ``reset``, ``objective``, ``penalty``, ``deadline`` or ``counted``.
-        What depends on the problem (its ``n`` against the array's columns, a
-        ``counted`` index >= ``n``) can only be checked at :meth:`allocate` time, where
-        the base class reports it as status FAILED with ``info["error"]`` naming the
-        option; call :meth:`prepare` with the actuator count to check it up front.
+        than ``initial_weights`` or the largest ``counted`` index needs, a ``counted``
+        index beyond ``initial_weights``, ``iterations`` < 1, a bad ``reset``,
+        ``objective``, ``penalty``, ``deadline`` or ``counted``. At :meth:`allocate`
+        and :meth:`reallocate` (:meth:`_validate`, never as status FAILED), naming the
+        option, what depends on the problem: ``initial_weights`` of another length than
+        its ``n``, a ``counted`` index >= ``n``, a fixed ``array`` with fewer than ``n``
+        columns. :meth:`prepare` checks the same for an actuator count up front.
 
     Notes
     -----
@@ -129,12 +151,15 @@ class TaguchiAllocator(Allocator):
     updates), ``best_y`` (k,), ``types`` (k, n) of "L"/"S"/"M", ``sn`` (k, n, 3) the
     sensitivities in dB (levels I, O, D), ``applied_weights`` (n,), ``applied``
     ("final" or "best"), ``y`` (of the applied ``tau``), ``deadline_hit``, ``array``,
-    ``objective``. :meth:`reallocate` gives the same keys for zero rounds. Status is
-    SUBOPTIMAL when the demand is met (like ``wpi``: optimality is not proven, bounds
-    may be broken), else INFEASIBLE with the weighted least-squares ``tau``.
+    ``objective``. :meth:`reallocate` gives the same keys for zero rounds. Status:
+    SUBOPTIMAL when the demand is met within the bounds (optimality is not proven);
+    BOUNDS_VIOLATED when the demand is met but ``tau`` leaves the bounds (the paper's
+    search does not see them; assigned by the base class, never a success); INFEASIBLE
+    with the weighted least-squares ``tau`` when ``b`` is outside the range of ``A``.
     """
 
     name = "taguchi"
+    tags = AllocatorTags(searching=True, respects_bounds=False)
 
     def __init__(self, *, iterations: int | None = None, d0: float | None = None,
                  s_scale: float | None = None, array: str | None = None,
@@ -143,8 +168,9 @@ class TaguchiAllocator(Allocator):
                  penalty: float | None = None, initial_weights=None,
                  return_best: bool = False, engine: str = "auto") -> None:
         self._plans: dict[int, _Plan] = {}
-        self._last_weights: np.ndarray | None = None
-        self._last_d: np.ndarray | None = None
+        # Per actuator count: the last determination's applied weights and final widths.
+        self._last: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._last_n: int | None = None
         defaults = parameters()
         search = defaults["search"]
         iterations = search["iterations"] if iterations is None else iterations
@@ -156,8 +182,9 @@ class TaguchiAllocator(Allocator):
         self.s_scale = _check_fraction(search["s_scale"] if s_scale is None else s_scale,
                                        "s_scale")
         array = search["array"] if array is None else array
+        columns = None
         if array != "auto":
-            basic_factors(array)  # raises naming `array`
+            columns = (3 ** basic_factors(array) - 1) // 2  # raises naming `array`
         self.array = array
         if not (reset is True or reset is False or reset == "weights"):
             raise ValueError(f"reset must be one of True, False, 'weights', got {reset!r}")
@@ -187,7 +214,6 @@ class TaguchiAllocator(Allocator):
             raise ValueError(f"return_best must be True or False, got {return_best!r}")
         self.return_best = return_best
         self.counted = self._check_counted(counted)
-        self._paper_counted = np.array(search["counted"], dtype=np.intp)
         self.initial_weights = None
         if initial_weights is not None:
             weights = validate_weights(initial_weights, np.size(initial_weights),
@@ -198,18 +224,17 @@ class TaguchiAllocator(Allocator):
             weights = weights.copy()
             weights.setflags(write=False)
             self.initial_weights = weights
-            self.prepare(weights.size)
-        elif isinstance(self.counted, np.ndarray) and self.array != "auto":
+            self.prepare(weights.size)  # the array and counted against this n
+        elif isinstance(self.counted, np.ndarray) and columns is not None \
+                and self.counted.max() >= columns:
             # The array must at least reach the largest counted actuator.
-            columns = (3 ** basic_factors(self.array) - 1) // 2
-            if self.counted.max() >= columns:
-                raise ValueError(f"counted index {self.counted.max()} needs more columns than "
-                                 f"array {self.array} has ({columns})")
+            raise ValueError(f"counted index {self.counted.max()} needs more columns than "
+                             f"array {self.array} has ({columns})")
 
     @staticmethod
-    def _check_counted(counted) -> np.ndarray | str | None:
+    def _check_counted(counted) -> np.ndarray | None:
         if counted is None or (isinstance(counted, str) and counted == "cost"):
-            return counted
+            return None
         if isinstance(counted, str):
             raise ValueError(f"counted must be a sequence of indices or 'cost', got {counted!r}")
         try:
@@ -220,7 +245,9 @@ class TaguchiAllocator(Allocator):
             raise ValueError(f"counted must be a non-empty sequence of integers, got {counted!r}")
         if np.any(indices < 0) or np.unique(indices).size != indices.size:
             raise ValueError(f"counted must hold distinct non-negative indices, got {counted!r}")
-        return indices.astype(np.intp)
+        indices = indices.astype(np.intp)
+        indices.setflags(write=False)
+        return indices
 
     # -- per-size constants -------------------------------------------------------------
 
@@ -241,58 +268,71 @@ class TaguchiAllocator(Allocator):
         if self.initial_weights is not None and self.initial_weights.size != n:
             raise ValueError(f"initial_weights have {self.initial_weights.size} entries, "
                              f"problem has {n} actuators")
-        if isinstance(self.counted, np.ndarray) and self.counted.max() >= n:
+        if self.counted is not None and self.counted.max() >= n:
             raise ValueError(f"counted index {self.counted.max()} out of range for {n} actuators")
         array = smallest_array_for(n) if self.array == "auto" else self.array
         d0 = np.full(n, self.d0)
         d0.setflags(write=False)
-        plan = self._plans[n] = _Plan(SearchPlan(n, array, self.s_scale), self.start_weights(n), d0)
+        plan = self._plans[n] = _Plan(SearchPlan(n, array, self.s_scale), d0)
         return plan
 
-    def start_weights(self, n: int) -> np.ndarray:
-        """The start of a reset determination: ``initial_weights``, else ``W_fixed`` (n == 12)
-        or ones."""
+    def _validate(self, problem: AllocationProblem) -> None:
+        self._plan(problem.n)
+
+    def start_weights(self, problem: AllocationProblem) -> np.ndarray:
+        """The start of a reset determination on ``problem``: ``initial_weights``, else
+        the problem's ``tie_break_cost`` (see the class docstring)."""
         if self.initial_weights is not None:
             return self.initial_weights
-        return w_fixed() if n == 12 else np.ones(n)
+        return problem.actuators.tie_break_cost
 
     def _counted_vector(self, problem: AllocationProblem) -> np.ndarray:
-        counted = self.counted
-        if counted is None and problem.n == 12:
-            counted = self._paper_counted
-        if counted is None or isinstance(counted, str):
+        if self.counted is None:
             return problem.cost
         vector = np.zeros(problem.n)
-        vector[counted] = 1.0
+        vector[self.counted] = 1.0
         return vector
 
     # -- allocation ---------------------------------------------------------------------
 
     @property
     def last_weights(self) -> np.ndarray | None:
-        """The weights the last determination applied (a copy), None before any."""
-        return None if self._last_weights is None else self._last_weights.copy()
+        """The weights the most recent determination applied, whatever its size (a copy);
+        None before any."""
+        return None if self._last_n is None else self.last_weights_for(self._last_n)
+
+    def last_weights_for(self, n: int) -> np.ndarray | None:
+        """The weights the last determination on ``n`` actuators applied (a copy); None
+        if there was none (:meth:`reallocate` then applies the start weights)."""
+        last = self._last.get(n)
+        return None if last is None else last[0].copy()
 
     def determine(self, problem: AllocationProblem,
                   counted: np.ndarray | None = None) -> Trace:
         """Run one determination on ``problem`` without applying it or keeping state.
 
-        ``counted`` (shape (n,)) overrides the objective's actuator weights; by default
-        those of the ``counted`` option.
+        ``counted`` (shape (n,)) overrides the objective's per-actuator weights
+        (``y = counted @ tau**2``); by default those of the ``counted`` option.
+
+        Raises
+        ------
+        ValueError
+            As :meth:`prepare`, when the options do not fit ``problem.n``.
         """
         plan = self._plan(problem.n)
-        w0, d0 = plan.start_weights, plan.start_d
-        if self.reset is not True and self._last_weights is not None \
-                and self._last_weights.size == problem.n:
-            w0 = self._last_weights
+        w0, d0 = self.start_weights(problem), plan.start_d
+        last = self._last.get(problem.n)
+        if self.reset is not True and last is not None:
+            w0 = last[0]
             if self.reset is False:
-                d0 = self._last_d
+                d0 = last[1]
         limit_aware = self.objective == "limit_aware"
         return plan.search.determine(problem.A, problem.b, w0, d0, self.iterations,
-                              self._counted_vector(problem) if counted is None else counted,
-                              lower=problem.lower, upper=problem.upper,
-                              penalty=self.penalty if limit_aware else 0.0,
-                              deadline=self.deadline, engine=self.engine)
+                                     self._counted_vector(problem) if counted is None
+                                     else counted,
+                                     lower=problem.lower, upper=problem.upper,
+                                     penalty=self.penalty if limit_aware else 0.0,
+                                     deadline=self.deadline, engine=self.engine)
 
     def _y(self, problem: AllocationProblem, counted: np.ndarray, tau: np.ndarray) -> float:
         y = float(counted @ (tau * tau))
@@ -302,7 +342,7 @@ class TaguchiAllocator(Allocator):
         return y
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        plan = self._plan(problem.n)  # validates the options against n first
+        plan = self._plan(problem.n)
         counted = self._counted_vector(problem)
         try:
             trace = self.determine(problem, counted)
@@ -320,8 +360,8 @@ class TaguchiAllocator(Allocator):
         best_y = float(trace.best_y.min())
         if self.return_best and best_y < y:
             weights, tau, y, applied = trace.best_weights, trace.best_tau, best_y, "best"
-        self._last_weights = weights.copy()
-        self._last_d = trace.d[-1].copy()
+        self._last[problem.n] = (weights.copy(), trace.d[-1].copy())
+        self._last_n = problem.n
         info = {"solver": self.name, "iterations": trace.iterations, "weights": trace.weights,
                 "d": trace.d, "best_y": trace.best_y, "types": trace.types, "sn": trace.sn,
                 "applied_weights": weights, "applied": applied, "y": y,
@@ -332,13 +372,11 @@ class TaguchiAllocator(Allocator):
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:
         plan = self._plan(problem.n)
-        weights = self._last_weights
-        if weights is None:
-            weights = plan.start_weights
-        elif weights.size != problem.n:
-            raise ValueError(f"the last determined weights have {weights.size} entries, "
-                             f"problem has {problem.n} actuators")
-        d = plan.start_d if self._last_d is None else self._last_d
+        last = self._last.get(problem.n)
+        if last is None:  # never determined on this size: its start
+            weights, d = self.start_weights(problem), plan.start_d
+        else:
+            weights, d = last
         outcome = pseudoinverse_outcome(problem, weights, {})
         tau = outcome.tau
         info = {"solver": self.name, "iterations": 0, "weights": weights[None, :],

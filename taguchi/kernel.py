@@ -23,8 +23,9 @@ from numba import njit
 @njit(cache=True, error_model="numpy")
 def search_round(A: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray,
                  signs: np.ndarray, choice_levels: np.ndarray, counted: np.ndarray,
-                 step_sign: np.ndarray, d_factor: np.ndarray, lower: np.ndarray,
-                 upper: np.ndarray, penalty: float, tau: np.ndarray, y: np.ndarray,
+                 step_sign: np.ndarray, d_factor: np.ndarray, tie_factor: float,
+                 lower: np.ndarray, upper: np.ndarray, penalty: float, tau: np.ndarray,
+                 y: np.ndarray,
                  means: np.ndarray, choice: np.ndarray, w_next: np.ndarray,
                  d_next: np.ndarray) -> bool:
     """One round in place; False if a Gram matrix is not positive definite.
@@ -37,6 +38,8 @@ def search_round(A: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray,
         in the comparison order (0 = O, 1 = I, 2 = D: ties go to the first).
     counted : (n,) weights of ``y = counted @ tau**2``.
     step_sign, d_factor : (3,) per comparison position, the update of ``w`` and ``d``.
+    tie_factor : a position beats an earlier one only if its sum is below this times the
+        earlier one's (``1 - TIE_RTOL`` of :mod:`taguchi.search`).
     lower, upper : (n,) bounds, used only when ``penalty > 0``.
     tau : (runs, n), y : (runs,), means : (3, n), choice : (n,) int, w_next, d_next :
         (n,) outputs.
@@ -97,7 +100,7 @@ def search_round(A: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray,
     for i in range(n):
         best = 0
         for level in range(1, 3):
-            if means[level, i] < means[best, i]:
+            if means[level, i] < means[best, i] * tie_factor:
                 best = level
         choice[i] = best
         w_next[i] = w[i] + w[i] * d[i] * step_sign[best]
@@ -108,7 +111,7 @@ def search_round(A: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray,
 @njit(cache=True, error_model="numpy")
 def search_rounds(A: np.ndarray, b: np.ndarray, signs: np.ndarray, choice_levels: np.ndarray,
                   counted: np.ndarray, step_sign: np.ndarray, d_factor: np.ndarray,
-                  lower: np.ndarray, upper: np.ndarray, penalty: float,
+                  tie_factor: float, lower: np.ndarray, upper: np.ndarray, penalty: float,
                   weights: np.ndarray, widths: np.ndarray, choices: np.ndarray,
                   level_means: np.ndarray, best_y: np.ndarray, best_weights: np.ndarray,
                   best_tau: np.ndarray) -> bool:
@@ -127,8 +130,8 @@ def search_rounds(A: np.ndarray, b: np.ndarray, signs: np.ndarray, choice_levels
     for it in range(choices.shape[0]):
         w, d = weights[it], widths[it]
         if not search_round(A, b, w, d, signs, choice_levels, counted, step_sign, d_factor,
-                            lower, upper, penalty, tau, y, level_means[it], choices[it],
-                            weights[it + 1], widths[it + 1]):
+                            tie_factor, lower, upper, penalty, tau, y, level_means[it],
+                            choices[it], weights[it + 1], widths[it + 1]):
             return False
         j = 0
         for r in range(1, runs):

@@ -1,7 +1,8 @@
 """The paper's Taguchi search for the weighting matrix, vectorised (paper, Section 3).
 
 One *determination* runs ``iterations`` rounds from a start ``w`` (the paper's
-``W_fixed``) and widths ``d`` (the paper's 0.5 each). Each round:
+``W_fixed`` for its UVMS; the allocator's default is the problem's tie-break cost) and
+widths ``d`` (the paper's 0.5 each). Each round:
 
 1. Experiments: row ``N`` of the orthogonal array sets every variable ``i`` to a level
    of the current ``w_i`` (paper, Eq. 28). Symbols (0-based) 0 = I (``w(1+d)``),
@@ -9,7 +10,8 @@ One *determination* runs ``iterations`` rounds from a start ``w`` (the paper's
    derived from its example (experiment 7, variable 4, level D: 614 -> 307).
 2. ``tau_N = WPI(W_N) b`` for all runs at once: one
    :class:`allocation.wpi.PseudoinverseBatch` call (one Gram product, one batched solve).
-3. ``y_N = sum_{i counted} tau_N,i^2`` (paper, Eq. 30; the six joints by default),
+3. ``y_N = sum_i c_i tau_N,i^2`` with a per-actuator vector ``c`` (the paper's Eq. 30:
+   1 on its six joints, 0 elsewhere; the allocator's default: the problem's cost),
    optionally plus a penalty on bound excess (``limit_aware``, ours).
 4. Sensitivity of level ``lv`` of variable ``i``, smaller-the-better S/N (Eq. 31-32):
    ``S = -10 log10(mean of y^2 over the runs at that level)``, the mean floored at the
@@ -17,8 +19,16 @@ One *determination* runs ``iterations`` rounds from a start ``w`` (the paper's
    ``y^2`` of all variables come from one matrix product with a constant indicator
    matrix.
 5. Best level I: ``w_i *= 1 + d_i`` (type L); D: ``w_i *= 1 - d_i`` (type S); O:
-   ``d_i *= s_scale`` (type M), ``w_i`` kept. Ties (equal S, e.g. when every ``y`` is 0)
-   go to O, then I, then D: a tie carries no evidence for moving.
+   ``d_i *= s_scale`` (type M), ``w_i`` kept. Ties go to O, then I, then D: a tie
+   carries no evidence for moving. A tie is equal S within round-off: a level beats the
+   one before it only if its mean ``y^2`` is below that one's by more than the relative
+   :data:`TIE_RTOL` (1e-12). That covers every ``y`` being 0, and problems on which the
+   weights cannot change ``tau`` (one actuator, or square ``A``), where the experiments'
+   ``y`` differ only by round-off and the two engines would otherwise move on noise.
+   Weights many decades apart (the allocator's default start when some costs are zero:
+   1e-9 of the others) make ``A W^-1 A^T`` ill-conditioned; ``y`` is then accurate to
+   about its condition number times 1e-16, and a near-tie below that may be settled
+   differently by the two engines (their objectives still agree to that accuracy).
 
 Because ``log10`` is monotonic, the choice in step 5 is the level of least mean
 ``y^2``; S itself is computed once per determination, for the trace.
@@ -59,6 +69,13 @@ SYMBOL_TYPE = np.array(["L", "M", "S"])
 #: Order in which levels are compared, so that ties go to O, then I, then D.
 _CHOICE_SYMBOL = np.array([1, 0, 2], dtype=np.int8)
 _CHOICE_SIGN = SYMBOL_SIGN[_CHOICE_SYMBOL]
+#: Relative tolerance of the level comparison: a level wins over an earlier one (order O,
+#: I, D) only if its mean ``y^2`` is below ``(1 - TIE_RTOL)`` times that one's [chosen:
+#: a thousand times double round-off, far below any difference the search acts on].
+TIE_RTOL = 1e-12
+_TIE_FACTOR = 1.0 - TIE_RTOL
+#: The same tolerance on S (dB), for the plain reference: ``-10 log10(1 - TIE_RTOL)``.
+SN_TIE_DB = -10.0 * math.log10(_TIE_FACTOR)
 _TINY = np.finfo(float).tiny
 
 
@@ -224,7 +241,7 @@ class SearchPlan:
                 best, best_weights, best_tau = y_best, experiments[j], tau[j]
             means = np.square(y).dot(indicator)
             level_means.append(means)
-            choice = means.reshape(3, n).argmin(axis=0)
+            choice = _choose(means.reshape(3, n))
             choices.append(choice)
             w = w + step * step_sign[choice]
             d = d * d_factor[choice]
@@ -271,7 +288,7 @@ class SearchPlan:
         level_means, best_y = np.empty((iterations, 3, n)), np.empty(iterations)
         best_weights, best_tau = np.empty(n), np.empty(n)
         constants = (self.signs, self.choice_levels, counted, self.step_sign, self.d_factor,
-                     lower, upper, float(penalty))
+                     _TIE_FACTOR, lower, upper, float(penalty))
         done = iterations
         if deadline is None:  # every round in one compiled call
             ok = search_rounds(A, b, *constants, weights, widths, choices, level_means,
@@ -296,6 +313,19 @@ class SearchPlan:
         return self._trace(weights[:done + 1], widths[:done + 1], choices[:done],
                            level_means[:done].reshape(done, -1), best_y[:done], best_weights,
                            best_tau)
+
+
+def _choose(level_sums: np.ndarray) -> np.ndarray:
+    """Best comparison position (0 = O, 1 = I, 2 = D) per variable from the (3, n) level
+    sums of ``y^2``, ties within :data:`TIE_RTOL` to the earlier position."""
+    best = level_sums[0]
+    choice = np.zeros(best.shape[0], dtype=np.intp)
+    for position in (1, 2):
+        candidate = level_sums[position]
+        better = candidate < best * _TIE_FACTOR
+        choice[better] = position
+        best = np.where(better, candidate, best)
+    return choice
 
 
 def determine_looped(A: np.ndarray, b: np.ndarray, w0, d0, iterations: int, counted,
@@ -335,11 +365,12 @@ def determine_looped(A: np.ndarray, b: np.ndarray, w0, d0, iterations: int, coun
             tau = weighted_pseudoinverse(A, b, weights)
             y.append(sum(float(tau[i]) ** 2 for i in counted))
         for i in range(n):
-            sn = {}
-            for symbol in (1, 0, 2):  # O, I, D: ties keep the first
+            best, best_sn = None, -math.inf
+            for symbol in (1, 0, 2):  # O, I, D: ties (within SN_TIE_DB) keep the earlier
                 squares = [y[r] ** 2 for r, row in enumerate(table) if row[i] == symbol]
-                sn[symbol] = -10.0 * math.log10(max(sum(squares) / len(squares), _TINY))
-            best = max(sn, key=sn.get)
+                sn = -10.0 * math.log10(max(sum(squares) / len(squares), _TINY))
+                if best is None or sn > best_sn + SN_TIE_DB:
+                    best, best_sn = symbol, sn
             if best == 0:
                 w[i] *= 1.0 + d[i]
             elif best == 2:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from allocation import available_allocators, make_allocator, w_fixed
+from allocation import available_allocators, make_allocator
 from models import (
     ACTUATOR_NAMES,
     Controller,
@@ -20,6 +20,7 @@ from models import (
     load_params,
     simulate,
     valve_friction,
+    w_fixed,
 )
 
 DURATION = 30.0  # the 24.5 s turn with 2.75 s holds on both sides
@@ -32,7 +33,12 @@ ERROR_SOURCES = ("joint_friction", "backlash", "thruster_gain", "link_length", "
 
 @pytest.fixture(scope="module")
 def runs():
-    return {name: simulate(name, duration=DURATION) for name in ("fixed", "qp", "taguchi")}
+    # The same 30 s runs (seed 0) as test_paper_setup's pinned numbers, made once.
+    from test_paper_setup import DURATION as PINNED_DURATION
+    from test_paper_setup import paper_run
+
+    assert PINNED_DURATION == DURATION
+    return {name: paper_run(name) for name in ("fixed", "qp", "taguchi")}
 
 
 def test_result_series_have_consistent_shapes(runs):

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from allocation.settings import w_fixed
+from models.paper import w_fixed
 from taguchi import SYMBOL_SIGN, orthogonal_array, smallest_array_for, three_level_array
 from taguchi.arrays import MAX_BASIC_FACTORS, basic_factors
 

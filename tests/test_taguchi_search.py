@@ -7,10 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from allocation.settings import w_fixed
 from allocation.wpi import weighted_pseudoinverse
 from benchmarks.problems import uvms_like_problems
-from taguchi import SYMBOL_SIGN, SearchPlan, determine_looped, orthogonal_array
+from models.paper import w_fixed
+from taguchi import (
+    SYMBOL_SIGN,
+    SearchPlan,
+    determine_looped,
+    orthogonal_array,
+    smallest_array_for,
+)
 
 JOINTS = np.r_[np.zeros(6), np.ones(6)]
 D0 = np.full(12, 0.5)
@@ -165,6 +171,27 @@ def test_other_sizes_match_the_reference(n, array, engine):
     reference = determine_looped(A, b, w0, d0, 6, range(n), array=array)
     np.testing.assert_allclose(trace.weights, reference, rtol=1e-12)
     assert not np.allclose(trace.weights[-1], w0)  # the search moved
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 13, 14, 27, 40])
+def test_engines_agree_on_the_smallest_array_of_every_size(n):
+    rng = np.random.default_rng(n)
+    m = 1 if n == 1 else min(n - 1, 4)
+    A, b = rng.normal(size=(m, n)), rng.normal(scale=3.0, size=m)
+    counted = rng.uniform(0.0, 2.0, size=n)
+    w0, d0 = rng.uniform(0.5, 5.0, size=n), np.full(n, 0.5)
+    lower, upper = -np.ones(n), np.ones(n)
+    plan = SearchPlan(n, smallest_array_for(n))
+    for penalty in (0.0, 10.0):
+        numpy_trace, numba_trace = (plan.determine(A, b, w0, d0, 8, counted, lower=lower,
+                                                   upper=upper, penalty=penalty, engine=engine)
+                                    for engine in ("numpy", "numba"))
+        np.testing.assert_array_equal(numba_trace.levels, numpy_trace.levels)
+        np.testing.assert_allclose(numba_trace.weights, numpy_trace.weights, rtol=1e-12)
+        np.testing.assert_allclose(numba_trace.sn, numpy_trace.sn, rtol=1e-9, atol=1e-9)
+    reference = determine_looped(A, b, w0, d0, 8, range(n), array=smallest_array_for(n))
+    trace = plan.determine(A, b, w0, d0, 8, np.ones(n), engine="numba")
+    np.testing.assert_allclose(trace.weights, reference, rtol=1e-12)
 
 
 @ENGINES
