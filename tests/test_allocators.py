@@ -397,3 +397,131 @@ def test_good_backend_options_are_accepted_and_used():
     assert allocator.settings["eps_abs"] == 1e-9
     problem = AllocationProblem([[1.0, 2.0]], [2.0], [1.0, 1.0])
     assert allocator.allocate(problem).status is Status.OPTIMAL
+
+
+class _Claims(Allocator):
+    """Claims OPTIMAL for whatever tau it is given: the base class must check it."""
+
+    name = "test:claims"
+
+    def __init__(self, tau):
+        self.tau = np.asarray(tau, dtype=float)
+
+    def _solve(self, problem, warm_start):
+        return Outcome(self.tau.copy(), Status.OPTIMAL, {"solver": self.name})
+
+
+def test_claims_are_checked_against_the_result():
+    problem = AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0], [0.0, 0.0], [0.8, 0.8])
+    broken_bound = _Claims([1.2, -0.2]).allocate(problem)  # meets the demand only
+    assert broken_bound.status is Status.BOUNDS_VIOLATED and not broken_bound.success
+    missed = _Claims([0.1, 0.1]).allocate(problem)         # within bounds, demand missed
+    assert missed.status is Status.FAILED and "claimed optimal" in missed.info["error"]
+    assert missed.residual < 1e-12 and missed.info["fallback"] == "bounded least squares"
+
+
+class _Buggy(Allocator):
+    name = "test:buggy"
+
+    def _solve(self, problem, warm_start):
+        return None[0]  # a programming error, not a solver failure
+
+
+def test_strict_mode_surfaces_bugs_and_production_reports_them():
+    from allocation import set_strict
+    problem = AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0])
+    with pytest.raises(TypeError):
+        _Buggy().allocate(problem)  # the tests run in strict mode (conftest)
+    set_strict(False)
+    try:
+        result = _Buggy().allocate(problem)
+    finally:
+        set_strict(True)
+    assert result.status is Status.FAILED and "TypeError" in result.info["error"]
+
+
+def test_bad_calls_raise_naming_the_argument():
+    problem = AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0])
+    allocator = make_allocator("qp")
+    with pytest.raises(ValueError, match="problem must be an AllocationProblem"):
+        allocator.allocate(None)
+    with pytest.raises(ValueError, match=r"warm_start must have shape \(2,\)"):
+        allocator.allocate(problem, warm_start=np.zeros(3))
+    with pytest.raises(ValueError, match="warm_start must be finite"):
+        allocator.allocate(problem, warm_start=[np.nan, 0.0])
+
+
+def _optimum_without_bounds(A, b, cost):
+    """min sum c tau^2 s.t. A tau = b, no bounds, some c = 0: the zero-cost actuators
+    absorb the range of their columns, so the costed ones meet the projected demand
+    N^T A_P tau_P = N^T b (N: orthonormal complement of range(A_Z)) at least cost."""
+    zero = cost == 0
+    U, s, _ = np.linalg.svd(A[:, zero], full_matrices=True)
+    rank = int(np.sum(s > 1e-12 * s[0])) if s.size else 0
+    N = U[:, rank:]
+    if N.shape[1] == 0:
+        return 0.0
+    M = N.T @ A[:, ~zero]
+    root = 1.0 / np.sqrt(cost[~zero])
+    tau_p = root * (np.linalg.pinv(M * root) @ (N.T @ b))
+    return float(cost[~zero] @ tau_p**2)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_costs_over_sixteen_decades_with_zeros_reach_the_closed_form_optimum(
+        exact_allocators, seed):
+    # The issue's case: a tie-break of 1e-9 * max(cost) gave the free actuators more cost
+    # than the cheapest real ones, and every exact allocator claimed OPTIMAL far above
+    # the optimum. Here the optimum is computed in closed form, independently.
+    rng = np.random.default_rng(seed)
+    n, m = 8, 3
+    A = rng.normal(size=(m, n))
+    cost = 10.0 ** rng.uniform(-8, 8, size=n)
+    cost[:2] = 0.0
+    cost[2] = 1e-8
+    problem = AllocationProblem(A, rng.normal(size=m), cost)
+    best = _optimum_without_bounds(A, problem.b, cost)
+    for name, allocator in exact_allocators.items():
+        result = allocator.allocate(problem)
+        assert result.status in (Status.OPTIMAL, Status.SUBOPTIMAL), (name, result.info)
+        if result.status is Status.OPTIMAL:
+            floor = 1e-12 * cost.max() * np.max(result.tau**2)
+            assert result.objective <= best * (1 + 1e-6) + floor, (name, result.objective, best)
+    assert exact_allocators["qp"].allocate(problem).status is Status.OPTIMAL
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dead_actuators_with_unreachable_demand_are_infeasible_with_the_least_residual(
+        exact_allocators, seed):
+    from scipy.optimize import lsq_linear
+    rng = np.random.default_rng(seed)
+    n, m = 7, 3
+    A = rng.normal(size=(m, n))
+    lower, upper = -np.ones(n), np.ones(n)
+    lower[:2] = upper[:2] = [0.0, 0.5]   # two dead actuators, one stuck at 0.5
+    problem = AllocationProblem(A, 20.0 * rng.normal(size=m), rng.uniform(0.5, 2, n),
+                                lower, upper)
+    # Independent stage 1: the live actuators' bounded least squares, by scipy's TRF.
+    live = slice(2, None)
+    reference = lsq_linear(A[:, live], problem.b - A[:, :2] @ lower[:2],
+                           bounds=(-1.0, 1.0), method="trf", tol=1e-12)
+    least = np.linalg.norm(A[:, live] @ reference.x + A[:, :2] @ lower[:2] - problem.b)
+    for name, allocator in exact_allocators.items():
+        result = allocator.allocate(problem)
+        assert result.status is Status.INFEASIBLE, (name, result.info)
+        assert result.bound_violation <= 1e-9 and result.tau[:2].tolist() == [0.0, 0.5], name
+        assert np.linalg.norm(A @ result.tau - problem.b) <= least * (1 + 1e-6), name
+        assert "fallback" not in result.info, name
+
+
+def test_dead_actuators_on_reachable_demand_are_optimal(exact_allocators):
+    A = np.array([[1.0, 1.0, 1.0, 0.5], [0.0, 1.0, -1.0, 1.0]])
+    problem = AllocationProblem(A, [1.0, 0.3], np.ones(4), [-1, 0.2, -1, -1], [1, 0.2, 1, 1])
+    # With tau_2 = 0.2 fixed: min tau1^2 + tau3^2 + tau4^2 s.t. the two rows, closed form.
+    rest = A[:, [0, 2, 3]]
+    tau = np.linalg.pinv(rest) @ (problem.b - A[:, 1] * 0.2)
+    best = 0.04 + float(tau @ tau)
+    for name, allocator in exact_allocators.items():
+        result = allocator.allocate(problem)
+        assert result.status is Status.OPTIMAL, (name, result.info)
+        assert result.objective == pytest.approx(best, rel=1e-6), name

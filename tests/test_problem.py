@@ -79,3 +79,42 @@ def test_huge_finite_entries_are_accepted_by_both_constructors():
     huge = np.array([[1e308, 1e308, 0.0], [0.0, 1.0, -1.0]])
     problem = AllocationProblem(huge, [1.0, 2.0], [1.0, 1.0, 1.0])
     assert problem.updated(A=huge).A[0, 0] == 1e308
+
+
+def test_actuator_set_is_validated_once_and_shared_by_every_step():
+    from allocation import ActuatorSet
+    actuators = ActuatorSet([1.0, 0.0, 2.0], [-1.0, 0.5, -2.0], [1.0, 0.5, 2.0], ["a", "b", "c"])
+    assert actuators.n == 3 and actuators.fixed.tolist() == [False, True, False]
+    assert actuators.cost_scale == 2.0 and actuators.bound_scale == 2.0
+    with pytest.raises(AttributeError):
+        actuators.cost = np.ones(3)
+    with pytest.raises(ValueError):
+        actuators.cost[0] = 3.0
+    step = actuators.problem(A, [1.0, 2.0])
+    assert step.actuators is actuators and step.cost is actuators.cost
+    assert step.lower is actuators.lower and step.names == ("a", "b", "c")
+    # Per-step bounds (a fault, a rate limit): validated, the set untouched.
+    faulty = step.updated(lower=[-1.0, 0.5, 0.0], upper=[1.0, 0.5, 0.0])
+    assert faulty.fixed.tolist() == [False, True, True] and actuators.fixed[2] == False  # noqa: E712
+    assert faulty.updated(b=[0.0, 0.0]).upper.tolist() == [1.0, 0.5, 0.0]  # kept per step
+    for changes, argument in (({"lower": [0.0, 0.0]}, "lower"),
+                              ({"upper": [np.nan, 1.0, 1.0]}, "upper"),
+                              ({"lower": [2.0, 0.5, 0.0]}, "lower must be <= upper")):
+        with pytest.raises(ValueError, match=argument):
+            step.updated(**changes)
+    with pytest.raises(ValueError, match="3 columns"):
+        actuators.problem(np.ones((2, 4)), [1.0, 2.0])
+    with pytest.raises(ValueError, match="ActuatorSet"):
+        AllocationProblem(A, [1.0, 2.0], cost=[1.0, 1.0, 1.0], actuators=actuators)
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1.0, 1e9])
+def test_tolerances_are_relative_at_every_scale(scale):
+    # No absolute floor: at 1e-9, an error of 1e-9 is 100 % of the demand, not "met".
+    problem = AllocationProblem(np.array([[1.0, 1.0]]), [2.0 * scale], [1.0, 1.0],
+                                [0.0, 0.0], [2.0 * scale, 2.0 * scale])
+    exact = np.array([scale, scale])
+    assert problem.residual(exact) <= problem.demand_tolerance(exact)
+    off = exact * (1 + 1e-6)
+    assert problem.residual(off) > problem.demand_tolerance(off)
+    assert problem.bound_scale == 2.0 * scale

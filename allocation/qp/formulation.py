@@ -93,7 +93,11 @@ def is_feasible(problem: AllocationProblem, tau: np.ndarray | None) -> bool:
 def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict,
             y: np.ndarray | None = None) -> Outcome | None:
     """An OPTIMAL outcome if ``tau`` is feasible and certified (``y``, else fitted
-    multipliers); else None."""
+    multipliers); else None. ``tau`` is first projected onto the box (solvers keep
+    bounds to their own tolerance; the demand is checked after the projection), so an
+    exact result never leaves the bounds, not even by round-off."""
+    if tau is not None:
+        tau = np.clip(tau, problem.lower, problem.upper)
     if not is_feasible(problem, tau) or not certifies(problem, tau, y):
         return None
     return Outcome(tau, Status.OPTIMAL, info)
