@@ -407,9 +407,13 @@ def _fail(what: str, findings: list[Finding], limit: int = 8) -> None:
         raise AssertionError("\n".join(lines))
 
 
+_FORM = ("malformed", "non_finite", "exception")
+
+
 def check_interface(make: Callable[[], object], cases: Sequence[SeededCase] | None = None) -> None:
     """``name`` a non-empty string, ``tags`` an :class:`AllocatorTags`, and ``allocate`` /
-    ``reallocate`` return a well-formed :class:`Allocation` with a truthful status."""
+    ``reallocate`` return a well-formed :class:`Allocation` (finite, fields that agree
+    with ``tau``; whether the status is true is :func:`check_statuses`'s)."""
     allocator = make()
     name = getattr(allocator, "name", None)
     if not isinstance(name, str) or not name:
@@ -426,7 +430,9 @@ def check_interface(make: Callable[[], object], cases: Sequence[SeededCase] | No
     for seeded in cases:
         for reuse in (False, True):
             result, error = _allocate(allocator, seeded, reuse=reuse)
-            violations = [error] if error else result_violations(seeded.case, result, tags)
+            violations = [error] if error else [
+                v for v in result_violations(seeded.case, result, tags)
+                if v.category in _FORM]
             if violations:
                 label = "reallocate" if reuse else "allocate"
                 findings.append(Finding(seeded, f"{label}: "
@@ -484,7 +490,8 @@ def check_statuses(make: Callable[[], object], cases: Sequence[SeededCase], *,
 
 def check_warm_starts(make: Callable[[], object], cases: Sequence[SeededCase]) -> None:
     """Truthful statuses when warm-started from the problem's own answer, from zeros and
-    from the answer to the previous problem of the same ``n`` (a controller's case)."""
+    from the answer to the previous problem of the same ``n`` (a controller's case), on
+    the cases whose cold answer is truthful."""
     allocator = make()
     name = getattr(allocator, "name", repr(allocator))
     previous: dict[int, np.ndarray] = {}
@@ -492,9 +499,8 @@ def check_warm_starts(make: Callable[[], object], cases: Sequence[SeededCase]) -
     for seeded in cases:
         p = seeded.problem
         first, error = _allocate(allocator, seeded)
-        if error or not isinstance(first, Allocation) or np.shape(first.tau) != (p.n,) \
-                or not np.all(np.isfinite(first.tau)):
-            continue  # check_statuses reports it
+        if error or result_violations(seeded.case, first, allocator.tags):
+            continue  # check_statuses reports it: here only what the warm start breaks
         starts = {"own answer": first.tau, "zeros": np.zeros(p.n)}
         if p.n in previous:
             starts["previous problem's answer"] = previous[p.n]
@@ -536,9 +542,14 @@ def check_shape_changes(make: Callable[[], object], cases: Sequence[SeededCase],
         return
     fresh = {}
     for seeded in chosen:
-        result, error = _allocate(make(), seeded)
-        if result is not None:
+        maker = make()
+        result, error = _allocate(maker, seeded)
+        # Only cases with a truthful fresh answer: check_statuses reports the others.
+        if result is not None and not result_violations(seeded.case, result, maker.tags):
             fresh[id(seeded)] = result
+    chosen = [seeded for seeded in chosen if id(seeded) in fresh]
+    if len(chosen) < 2:
+        return
     order = chosen + chosen[::-1] + chosen[::2] + chosen[1::2]
     allocator = make()
     name = getattr(allocator, "name", repr(allocator))

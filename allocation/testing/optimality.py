@@ -30,8 +30,10 @@ Lower bound (the proof)
     dual from the best of those.
 
 Upper bound (the disproof)
-    The reference optimum, clipped to the bounds, when it meets the demand: a feasible
-    point cheaper than ``tau`` by more than the allowance proves the claim untrue.
+    The reference optimum (the best of :data:`REFERENCE_BACKENDS` through
+    :mod:`qpsolvers` directly, each also refined by an active-set polish of its own),
+    clipped to the bounds, when it meets the demand: a feasible point cheaper than
+    ``tau`` by more than the allowance proves the claim untrue.
 
 A slope ``a_i`` pushing a zero-cost actuator towards an infinite bound makes
 ``g = -inf``; one below round-off (``1e-12`` of ``|A|^T |y| + max |2 c x|``) is taken
@@ -278,38 +280,94 @@ def reference_optimum(problem: AllocationProblem) -> Reference:
     return reference
 
 
-def _solve_reference(problem: AllocationProblem) -> Reference:
+#: Reference backends, in order: Clarabel (interior point, takes the semidefinite cost as
+#: it is), quadprog (dual active set; zero costs floored at 1e-14 of the largest).
+REFERENCE_BACKENDS = ("clarabel", "quadprog")
+
+
+def _backend_solution(S: Scaled, A_r, b_r, backend: str):
     import qpsolvers
 
+    if backend not in qpsolvers.available_solvers:
+        return None
+    n = S.cost.size
+    cost = S.cost if backend == "clarabel" else np.maximum(S.cost, 1e-14)
+    options = {"clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12,
+                            "max_iter": 500}}.get(backend, {})
+    lower, upper = S.lower, S.upper
+    if backend == "quadprog":  # no infinite box entries
+        lower = np.where(np.isfinite(lower), lower, -1e20)
+        upper = np.where(np.isfinite(upper), upper, 1e20)
+    qp = qpsolvers.Problem(P=np.diag(2.0 * cost), q=np.zeros(n),
+                           A=A_r if A_r.shape[0] else None, b=b_r if A_r.shape[0] else None,
+                           lb=lower, ub=upper)
+    try:
+        solution = qpsolvers.solve_problem(qp, solver=backend, verbose=False, **options)
+    except Exception:  # a reference that fails says nothing: no disproof
+        return None
+    if solution.x is None or not np.all(np.isfinite(solution.x)):
+        return None
+    return solution
+
+
+def _active_set_polish(S: Scaled, x: np.ndarray, rounds: int = 10) -> np.ndarray | None:
+    """A primal active-set refinement of ``x``: bounds it touches fixed, the equality
+    constrained least-cost rest solved exactly (minimum-norm KKT solution), the worst
+    leaver fixed, until the point stays inside; None if it does not."""
+    at_lower, at_upper = _active(S, x, 1e-9)
+    fixed = at_lower | at_upper
+    value = np.where(at_lower, S.lower, np.where(at_upper, S.upper, x))
+    for _ in range(rounds):
+        free = ~fixed
+        k = int(free.sum())
+        if k == 0:
+            return value
+        A_f = S.A[:, free]
+        rest = S.b - S.A[:, fixed] @ value[fixed]
+        m = S.A.shape[0]
+        K = np.block([[np.diag(2.0 * S.cost[free]), A_f.T], [A_f, np.zeros((m, m))]])
+        solution = np.linalg.lstsq(K, np.r_[np.zeros(k), rest], rcond=1e-13)[0]
+        candidate = value.copy()
+        candidate[free] = solution[:k]
+        excess = np.maximum(S.lower - candidate, candidate - S.upper)
+        if not np.any(excess > 1e-12 * np.maximum(1.0, np.abs(candidate))):
+            return np.clip(candidate, S.lower, S.upper)
+        worst = int(np.argmax(np.where(free, excess, -np.inf)))
+        fixed[worst] = True
+        value[worst] = S.lower[worst] if candidate[worst] < S.lower[worst] else S.upper[worst]
+    return None
+
+
+def _solve_reference(problem: AllocationProblem) -> Reference:
     S = Scaled.of(problem)
     U, s, Vt = np.linalg.svd(S.A, full_matrices=False)
     rank = int(np.sum(s > 1e-12 * s[0])) if s.size and s[0] > 0 else 0
-    if rank == 0:
-        A_r, b_r = np.zeros((0, problem.n)), np.zeros(0)
-    else:
-        A_r, b_r = s[:rank, None] * Vt[:rank], U[:, :rank].T @ S.b
-    lower = np.where(np.isfinite(S.lower), S.lower, -np.inf)
-    upper = np.where(np.isfinite(S.upper), S.upper, np.inf)
-    qp = qpsolvers.Problem(P=np.diag(2.0 * S.cost), q=np.zeros(problem.n),
-                           A=A_r if rank else None, b=b_r if rank else None,
-                           lb=lower, ub=upper)
-    try:
-        solution = qpsolvers.solve_problem(qp, solver="clarabel", tol_gap_abs=1e-12,
-                                           tol_gap_rel=1e-12, tol_feas=1e-12,
-                                           max_iter=500, verbose=False)
-    except Exception as exc:  # a reference that fails says nothing: no disproof
-        return Reference(None, math.inf, False, note=f"clarabel raised {exc!r}")
-    if solution.x is None or not np.all(np.isfinite(solution.x)):
-        return Reference(None, math.inf, False, note="clarabel found no solution")
-    x = np.clip(solution.x, S.lower, S.upper)
-    tau = S.tau(x)
+    A_r, b_r = s[:rank, None] * Vt[:rank], U[:, :rank].T @ S.b
+    best: Reference | None = None
     ys = []
-    if rank and solution.y is not None and np.all(np.isfinite(solution.y)):
-        ys.append(U[:, :rank] @ solution.y)
-    for tol, floor in _FITS[:4]:
-        ys.append(fitted_multipliers(S, x, tol, floor))
-    feasible = problem.residual(tau) <= demand_tolerance(problem, tau)
-    return Reference(tau, problem.objective(tau), bool(feasible), ys)
+    notes = []
+    for backend in REFERENCE_BACKENDS:
+        solution = _backend_solution(S, A_r, b_r, backend)
+        if solution is None:
+            notes.append(f"{backend} found no solution")
+            continue
+        if rank and solution.y is not None and np.all(np.isfinite(solution.y)):
+            ys.append(U[:, :rank] @ solution.y)
+        raw = np.clip(solution.x, S.lower, S.upper)
+        for x in (raw, _active_set_polish(S, raw)):
+            if x is None:
+                continue
+            for tol, floor in _FITS[:2]:
+                ys.append(fitted_multipliers(S, x, tol, floor))
+            tau = S.tau(x)
+            feasible = bool(problem.residual(tau) <= demand_tolerance(problem, tau))
+            objective = problem.objective(tau)
+            if best is None or (feasible, -objective) > (best.feasible, -best.objective):
+                best = Reference(tau, objective, feasible, note=backend)
+    if best is None:
+        return Reference(None, math.inf, False, ys, "; ".join(notes))
+    best.y = ys
+    return best
 
 
 def demand_tolerance(problem: AllocationProblem, tau: np.ndarray) -> float:

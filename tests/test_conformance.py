@@ -1,0 +1,199 @@
+"""The conformance suite (allocation.testing.conformance) on every registered allocator,
+and the suite itself: it must catch allocators that break their promises."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from allocation import (
+    AllocationProblem,
+    Allocator,
+    AllocatorTags,
+    Outcome,
+    Status,
+    available_allocators,
+    bounded_least_squares,
+    make_allocator,
+)
+from allocation.testing import conformance
+from allocation.testing.conformance import (
+    campaign,
+    check_allocator,
+    check_bad_input,
+    check_repeatable,
+    check_shape_changes,
+    check_statuses,
+    replay,
+    seeded_cases,
+)
+from allocation.testing.families import FAMILIES
+from allocation.testing.optimality import allowance, prove_optimal
+
+# One case per family per allocator; the allocators get different seeds, so that the
+# file covers 13 x (number of allocators) cases in all.
+COUNT = len(FAMILIES)
+
+
+@pytest.mark.parametrize("name", available_allocators())
+def test_registered_allocator_conforms(name):
+    seed = available_allocators().index(name)
+    check_allocator(lambda: make_allocator(name), count=COUNT, seed=seed)
+
+
+# -- the suite catches what it must ---------------------------------------------------------
+
+
+class _Wrapping(Allocator):
+    """An allocator answering with another's result, then changed by ``alter``."""
+
+    name = "test:wrapping"
+    tags = AllocatorTags(exact=True)
+
+    def __init__(self, inner="qp"):
+        self.inner = make_allocator(inner)
+
+    def alter(self, problem, result):
+        return Outcome(result.tau, result.status, dict(result.info))
+
+    def _solve(self, problem, warm_start):
+        return self.alter(problem, self.inner.allocate(problem))
+
+
+class _ClaimsOptimalOfFeasiblePoint(_Wrapping):
+    """Moves the optimum along the null space of A (demand and bounds kept) and still
+    claims OPTIMAL: above the optimum by far more than 1e-6."""
+
+    def alter(self, problem, result):
+        tau = result.tau.copy()
+        free = (tau > problem.lower + 1e-3) & (tau < problem.upper - 1e-3)
+        if free.sum() > np.linalg.matrix_rank(problem.A[:, free]) and \
+                problem.actuators.cost_scale > 0:
+            direction = np.zeros(problem.n)
+            direction[free] = np.linalg.svd(problem.A[:, free])[2][-1]
+            room = np.minimum(tau - problem.lower, problem.upper - tau)[free].min()
+            tau = tau + 0.5 * room * direction
+        return Outcome(tau, result.status, dict(result.info))
+
+
+class _InfeasibleAlways(_Wrapping):
+    """Claims INFEASIBLE with the bounded least squares on every problem."""
+
+    def alter(self, problem, result):
+        return Outcome(bounded_least_squares(problem), Status.INFEASIBLE, {})
+
+
+class _ClippedLeastSquaresInfeasible(_Wrapping):
+    """On unreachable demand returns the unbounded least squares clipped to the bounds
+    (not the least residual within them)."""
+
+    def alter(self, problem, result):
+        if result.status is not Status.INFEASIBLE:
+            return Outcome(result.tau, result.status, dict(result.info))
+        tau = np.clip(np.linalg.lstsq(problem.A, problem.b, rcond=None)[0],
+                      problem.lower, problem.upper)
+        return Outcome(tau, Status.INFEASIBLE, {})
+
+
+class _FailsSilently(_Wrapping):
+    def alter(self, problem, result):
+        return Outcome(bounded_least_squares(problem), Status.FAILED, {})
+
+
+class _Noisy(_Wrapping):
+    """Different round-off on every call."""
+
+    def alter(self, problem, result):
+        self.calls = getattr(self, "calls", 0) + 1
+        return Outcome(result.tau * (1 + 1e-13 * self.calls), result.status, dict(result.info))
+
+
+class _Stateful(_Wrapping):
+    """Answers a problem with the first answer it gave for that n (a stale cache)."""
+
+    def alter(self, problem, result):
+        cache = self.__dict__.setdefault("cache", {})
+        tau = cache.setdefault(problem.n, result.tau)
+        return Outcome(tau, result.status, dict(result.info))
+
+
+class _DuckTyped:
+    """An allocator not built on Allocator, that accepts anything."""
+
+    name = "test:duck"
+    tags = AllocatorTags()
+
+    def allocate(self, problem, warm_start=None):
+        if not isinstance(problem, AllocationProblem):
+            problem = replay("square", 0).problem
+        return make_allocator("qp").allocate(problem)
+
+    reallocate = allocate
+
+
+def _failing_check(check, make, *args, **kwargs) -> str:
+    with pytest.raises(AssertionError) as error:
+        check(make, *args, **kwargs)
+    return str(error.value)
+
+
+def test_suite_catches_an_optimal_claim_above_the_optimum():
+    cases = seeded_cases(26, 3)
+    message = _failing_check(check_statuses, _ClaimsOptimalOfFeasiblePoint, cases)
+    assert "[untrue_optimal] OPTIMAL above the optimum" in message
+    assert "seed 3000" in message  # the case is named, to replay
+
+
+def test_suite_catches_infeasible_on_reachable_and_wrong_best_effort():
+    message = _failing_check(check_statuses, _InfeasibleAlways, seeded_cases(13))
+    assert "[infeasible_on_reachable]" in message
+    message = _failing_check(check_statuses, _ClippedLeastSquaresInfeasible,
+                             seeded_cases(40, 0, ["unreachable"]))
+    assert "not the least: lsq_linear (bounded) reaches" in message
+
+
+def test_suite_catches_failures_without_reason_and_too_many_failures():
+    message = _failing_check(check_statuses, _FailsSilently, seeded_cases(4))
+    assert "[failed_without_reason]" in message
+    report = campaign(_FailsSilently, 4)
+    assert report.failed == 4 and report.count("failed_without_reason") == 4
+
+
+def test_suite_catches_history_dependence():
+    cases = seeded_cases(26)
+    assert "second call: tau differs" in _failing_check(check_repeatable, _Noisy, cases)
+    assert "from a fresh allocator" in _failing_check(check_shape_changes, _Stateful, cases)
+
+
+def test_suite_catches_accepting_bad_input():
+    message = _failing_check(check_bad_input, _DuckTyped)
+    assert "allocate(problem=None)" in message and "warm_start with NaN" in message
+
+
+def test_independent_proof_accepts_a_closed_form_optimum_and_rejects_a_worse_point():
+    # Unbounded: tau = C^-1 A^T (A C^-1 A^T)^-1 b, scaled over 1e8.
+    rng = np.random.default_rng(5)
+    for scale in (1e-8, 1.0, 1e8):
+        A = rng.normal(size=(3, 7)) * scale
+        cost = rng.uniform(0.5, 2.0, size=7)
+        b = rng.normal(size=3)
+        problem = AllocationProblem(A, b, cost)
+        tau = (A / cost).T @ np.linalg.solve((A / cost) @ A.T, b)
+        assert prove_optimal(problem, tau).proven
+        null = np.linalg.svd(A)[2][-1]
+        worse = tau + 1e-2 * np.abs(tau).max() * null
+        verdict = prove_optimal(problem, worse)
+        assert problem.objective(worse) - problem.objective(tau) > allowance(problem, worse)
+        assert not verdict.proven and verdict.disproven, verdict
+
+
+def test_cases_replay_from_their_seed():
+    for seeded in seeded_cases(13, 4):
+        again = replay(seeded.family, seeded.seed)
+        assert np.array_equal(again.problem.A, seeded.problem.A)
+        assert np.array_equal(again.problem.b, seeded.problem.b)
+    with pytest.raises(ValueError, match="unknown problem families"):
+        seeded_cases(1, 0, ["nonsense"])
+    with pytest.raises(ValueError, match="unknown checks"):
+        check_allocator(_DuckTyped, skip=["nonsense"])
+    assert conformance.CHECKS[0] == "interface"
