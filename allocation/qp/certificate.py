@@ -18,8 +18,8 @@ with every term of the sum >= 0. A result is certified when the gap is at most
 ``GAP_TOL * f(tau) + FLOOR * max(c) * max(tau^2)``, which proves it within that of the
 true optimum of the problem as given (costs, bounds, demand: no tie-break). A
 zero-cost actuator with no bound on the side ``a_i`` pushes towards makes ``g = -inf``
-unless ``a_i = 0``; a slope below round-off (``1e-12`` of ``|A|^T |y|``) is taken as 0
-and charged ``|a_i tau_i|``.
+unless ``a_i = 0``; a slope below round-off (``1e-12`` of ``|A|^T |y|`` plus the
+largest ``|2 c_j tau_j|``) is taken as 0 and charged ``|a_i tau_i|``.
 
 ``y`` comes from the solver (DAQP's multipliers, on the fast path) or is fitted here
 from ``tau`` alone (:func:`fitted_multipliers`: least squares of stationarity on the
@@ -46,6 +46,9 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
     """``f(tau) - g(y)`` (module docs); ``inf`` when ``y`` proves nothing."""
     m, n = A.shape
     gap = 0.0
+    gradient = 0.0  # max |2 c_i tau_i|: a slope far below it is round-off
+    for i in range(n):
+        gradient = max(gradient, abs(2.0 * cost[i] * tau[i]))
     for i in range(n):
         a = 0.0
         size = 0.0
@@ -62,7 +65,7 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
         else:
             t = tau[i]
         if t == -np.inf or t == np.inf:
-            if abs(a) <= _SLOPE_ROUNDOFF * size:
+            if abs(a) <= _SLOPE_ROUNDOFF * (size + gradient):
                 gap += abs(a * tau[i])
                 continue
             return np.inf

@@ -179,43 +179,50 @@ def primal_active_set(problem: AllocationProblem, start: np.ndarray,
     with np.errstate(invalid="ignore"):
         at_lower = (tau <= lower) | problem.fixed
         at_upper = (tau >= upper) & ~at_lower
+    dropped = -1
     for _ in range(20 * problem.n if iterations is None else iterations):
         working = at_lower | at_upper
         free = ~working
         target = tau.copy()
-        multipliers = np.zeros(problem.m)
         if free.any():
             root = 1.0 / np.sqrt(cost[free])
             demand = problem.b - A[:, working] @ tau[working]
             target[free] = root * np.linalg.lstsq(A[:, free] * root, demand, rcond=None)[0]
         step = target - tau
-        if np.abs(step).max() <= 1e-12 * max(1e-300, float(np.abs(tau).max())):
-            if free.any():
-                multipliers = np.linalg.lstsq(A[:, free].T, -2.0 * cost[free] * tau[free],
-                                              rcond=None)[0]
-            # 2 c' tau + A^T y + z = 0, z > 0 only at an upper bound, < 0 at a lower one.
-            z = -(2.0 * cost * tau + A.T @ multipliers)
-            wrong = np.where(at_upper, -z, 0.0) + np.where(at_lower, z, 0.0)
-            wrong[problem.fixed] = 0.0
-            worst = int(wrong.argmax())
-            scale = max(1e-300, float(np.abs(2.0 * cost * tau).max()),
-                        float(np.abs(A.T @ multipliers).max()))
-            if wrong[worst] <= 1e-10 * scale:
-                return tau if is_feasible(problem, tau) else None
-            at_lower[worst] = at_upper[worst] = False
-            continue
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(step < 0, (lower - tau) / step, np.where(step > 0,
                             (upper - tau) / step, np.inf))
         room[working] = np.inf
         blocking = int(room.argmin())
-        alpha = min(1.0, float(room[blocking]))
-        tau = tau + alpha * step
-        if alpha < 1.0:
+        if blocking == dropped and room[blocking] <= 1e-12:
+            # The bound just dropped blocks at once: its multiplier's wrong sign was
+            # round-off. Dropping it again would cycle; this is the point to certify.
+            return tau if is_feasible(problem, tau) else None
+        dropped = -1
+        if room[blocking] < 1.0:  # a bound blocks the step: go to it and hold it
+            tau = tau + room[blocking] * step
             if step[blocking] < 0:
                 tau[blocking], at_lower[blocking] = lower[blocking], True
             else:
                 tau[blocking], at_upper[blocking] = upper[blocking], True
+            continue
+        # At the optimum of the working set (the full step): the bounds' multipliers
+        # decide. 2 c' tau + A^T y + z = 0, z > 0 only at an upper bound, < 0 at a lower.
+        tau = target
+        multipliers = np.zeros(problem.m)
+        if free.any():
+            multipliers = np.linalg.lstsq(A[:, free].T, -2.0 * cost[free] * tau[free],
+                                          rcond=None)[0]
+        z = -(2.0 * cost * tau + A.T @ multipliers)
+        wrong = np.where(at_upper, -z, 0.0) + np.where(at_lower, z, 0.0)
+        wrong[problem.fixed] = 0.0
+        worst = int(wrong.argmax())
+        scale = max(1e-300, float(np.abs(2.0 * cost * tau).max()),
+                    float(np.abs(A.T @ multipliers).max()))
+        if wrong[worst] <= 1e-10 * scale:
+            return tau if is_feasible(problem, tau) else None
+        at_lower[worst] = at_upper[worst] = False
+        dropped = worst
     return None
 
 
