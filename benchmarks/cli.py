@@ -30,7 +30,8 @@ SUBCOMMANDS = {
     "valve": ("benchmarks.valve_bench",
               "the closed-loop valve turn per allocator: the paper's Tables 7-11, Figs. 11-15"),
     "solvers": ("benchmarks.solvers_bench",
-                "every allocator's runtime and gap on random UVMS-shaped problems"),
+                "every allocator's runtime, statuses and gap on a seeded problem set "
+                "(--problems: uvms, bluerov2_heavy, hexarotor, families)"),
     "taguchi": ("benchmarks.taguchi_bench", "the paper's Taguchi search against the optimum"),
 }
 _NOT_CONFIG = ("run", "json_path", "csv_path")

@@ -6,14 +6,16 @@ random UVMS-shaped problems), ``bluerov2_heavy`` (8 thrusters, 6 DOF), ``hexarot
 
 Per allocator: median and p99 microseconds per ``allocate`` call, the count of each
 status (optimal, suboptimal, bounds violated, infeasible, failed), and the relative gap
-of its objective to the best objective any exact allocator (``tags.exact``) reached with
-status OPTIMAL on the same problem (over the problems that have one; a negative gap means
-a broken bound). Two baselines are timed in the same run, each right beside its
-allocator (before or after it in turn): DAQP's Python API called directly (the target
-of ``qp``) and the bare numpy closed form of the weighted pseudoinverse (the target of
-``wpi``), with the paper's ``W_fixed`` (:func:`models.paper.w_fixed`) on the ``uvms``
-set and the weights ``wpi`` uses by default on the problem otherwise. The DAQP baseline
-builds its arrays from the problem inside the timing, as any caller must.
+``(f - f*) / max(f*, 1e-12)`` of its objective to the best objective ``f*`` any exact
+allocator (``tags.exact``) reached with status OPTIMAL on the same problem (over the
+problems that have one; a negative gap means a broken bound; on the ``families`` set,
+whose objectives span many decades, an ``f*`` below the floor makes the gap the
+difference over 1e-12, not a ratio). Two baselines are timed in the same run, each right
+beside its allocator (before or after it in turn): DAQP's Python API called directly
+(the target of ``qp``) and the bare numpy closed form of the weighted pseudoinverse (the
+target of ``wpi``), with the paper's ``W_fixed`` (:func:`models.paper.w_fixed`) on the
+``uvms`` set and the weights ``wpi`` uses by default on the problem otherwise. The DAQP
+baseline builds its arrays from the problem inside the timing, as any caller must.
 
 On the ``uvms`` set ``fixed`` and ``taguchi`` are the paper's set-up
 (:func:`benchmarks.options.make_named_allocator`); on the others every name is the registry's
@@ -163,7 +165,8 @@ def run(args: argparse.Namespace) -> dict:
         best.append(min(values) if values else np.nan)
     reachable = [index for index, value in enumerate(best) if np.isfinite(value)]
 
-    report: dict = {"problems": chosen.name, "count": args.count, "seed": args.seed,
+    report: dict = {"problems": chosen.name, "description": chosen.description,
+                    "count": args.count, "seed": args.seed,
                     "repeat": args.repeat, "reachable": len(reachable), "exact": exact,
                     "allocators": {}}
     rows = []
