@@ -29,7 +29,7 @@ from .options import (
     scenario_overrides,
     settings,
 )
-from .report import change_table, format_table
+from .report import STATUS_HEADERS, change_table, format_table, status_columns
 from .sweep import run_tasks
 
 TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
@@ -61,6 +61,7 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
     -------
     dict
         ``summary`` (:func:`models.summarize`'s, plus the run's ``wall_time_s``),
+        ``status_counts`` (allocations per status, nonzero ones),
         ``weights_min`` / ``weights_max`` (per weight, or None), ``max_abs_thruster_N``
         (per thruster) and ``series``: every ``plot_every``-th sample of ``time``,
         ``valve_error_deg``, ``tau`` (12 columns), ``weights`` (or None).
@@ -75,6 +76,8 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
     has_weights = weights is not None and np.isfinite(weights).all()
     return {
         "summary": dict(result.summary),
+        "status_counts": {status: int(count) for status, count in result.status_counts.items()
+                          if count},
         "weights_min": weights.min(axis=0).tolist() if has_weights else None,
         "weights_max": weights.max(axis=0).tolist() if has_weights else None,
         "max_abs_thruster_N": np.abs(result.thruster_commands[:, :4]).max(axis=0).tolist(),
@@ -125,8 +128,9 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
     -------
     report : dict
         ``allocators``: name -> ``summary`` (of the first scenario and seed, the paper's
-        run), ``weights_min``, ``weights_max``, ``max_abs_thruster_N``, and ``runs``:
-        every run's scenario, seed and summary. ``targets``: the wall-time targets.
+        run), ``status_counts``, ``weights_min``, ``weights_max``, ``max_abs_thruster_N``,
+        and ``runs``: every run's scenario, seed, summary and status counts. ``targets``:
+        the wall-time targets.
     series : dict
         Allocator name -> time series of the first scenario and seed (for the plots).
     """
@@ -136,9 +140,11 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
     for task, result in zip(tasks, results, strict=True):
         entry = allocators.setdefault(task.allocator, {"runs": []})
         entry["runs"].append({"scenario": task.scenario, "seed": task.seed,
-                              "summary": result["summary"]})
+                              "summary": result["summary"],
+                              "status_counts": result["status_counts"]})
         if (task.scenario, task.seed) == first:
-            entry.update(summary=result["summary"], weights_min=result["weights_min"],
+            entry.update(summary=result["summary"], status_counts=result["status_counts"],
+                         weights_min=result["weights_min"],
                          weights_max=result["weights_max"],
                          max_abs_thruster_N=result["max_abs_thruster_N"])
             series[task.allocator] = result["series"]
@@ -186,10 +192,11 @@ def print_valve(report: dict[str, Any]) -> None:
                             for i, w in enumerate(WEIGHT_NAMES)]))
     print("\nrun")
     print(format_table(["allocator", "wall s", "alloc med us", "search med us",
-                        "sum tau_j^2 dt", "closure", "failed"],
+                        "sum tau_j^2 dt", "closure", *STATUS_HEADERS],
                        [[name, s["wall_time_s"], 1e6 * s["alloc_time_median_s"],
                          1e6 * s["alloc_time_search_median_s"], s["joint_torque_sq_sum"],
-                         s["max_constraint_violation"], s["failed_allocations"]]
+                         s["max_constraint_violation"],
+                         *status_columns(report["allocators"][name]["status_counts"])]
                         for name, s in runs.items()]))
     for name, target in report["targets"].items():
         print(f"target {name}: 60 s run under {target['target_s']:g} s: "

@@ -98,6 +98,9 @@ def test_valve_tables_json_and_plots(tmp_path, capsys):
     assert list(report["allocators"]) == ["fixed", "taguchi", "qp"]
     for entry in report["allocators"].values():
         assert SUMMARY_KEYS <= set(entry["summary"])
+        assert sum(entry["status_counts"].values()) == entry["summary"]["n_steps"]
+    assert set(report["allocators"]["qp"]["status_counts"]) == {"optimal"}
+    assert "bounds viol" in out
     assert report["allocators"]["taguchi"]["weights_max"] is not None
     for table in ("Tables 7-8", "Table 9", "Table 10", "Table 11"):
         assert table in out
