@@ -391,6 +391,14 @@ class Verdict:
     lower_bound: float    # f(tau) - gap
     reference: float      # objective of the feasible reference point (inf: none)
     disproven: bool       # the reference is feasible and cheaper by more than allowance
+    multipliers: np.ndarray | None = None  # the best y, original units
+
+    def exact_objective(self, problem: AllocationProblem, tau: np.ndarray) -> float:
+        """``f(tau) + y^T (A tau - b)``: to first order, the optimum of the demand as
+        given, when ``tau`` is optimal for the demand ``A tau`` it meets (tolerance)."""
+        if self.multipliers is None:
+            return problem.objective(tau)
+        return problem.objective(tau) + float(self.multipliers @ (problem.A @ tau - problem.b))
 
     def describe(self) -> str:
         return (f"objective {self.objective:.17g}, proven lower bound of the optimum "
@@ -408,7 +416,7 @@ def prove_optimal(problem: AllocationProblem, tau: np.ndarray) -> Verdict:
     f = problem.objective(tau)
     allowed = allowance(problem, tau)
     if problem.actuators.cost_scale == 0.0:
-        return Verdict(True, 0.0, allowed, f, 0.0, 0.0, False)
+        return Verdict(True, 0.0, allowed, f, 0.0, 0.0, False, np.zeros(problem.m))
     S = Scaled.of(problem)
     x = S.x(tau)
     best = math.inf
@@ -439,4 +447,5 @@ def prove_optimal(problem: AllocationProblem, tau: np.ndarray) -> Verdict:
     else:
         ref_objective = reference.objective if reference.feasible else math.inf
         disproven = bool(not proven and reference.feasible and ref_objective < f - allowed)
-    return Verdict(bool(proven), best, allowed, f, f - best, ref_objective, disproven)
+    y = None if best_y is None else S.y_original(best_y)
+    return Verdict(bool(proven), best, allowed, f, f - best, ref_objective, disproven, y)
