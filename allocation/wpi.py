@@ -178,14 +178,39 @@ class WeightedPseudoinverse(Allocator):
         return pseudoinverse_outcome(problem, weights, {"solver": self.name, "weights": weights})
 
 
+def weighted_pseudoinverse_nullspace(A: np.ndarray, b: np.ndarray,
+                                     weights: np.ndarray) -> np.ndarray:
+    """The same rule by the null-space method, for one ``(n,)`` weight: robust to an
+    ill-conditioned ``A`` and to weights many decades apart.
+
+    ``tau = tau_0 + N z``: ``tau_0`` the minimum-norm least-squares solution of
+    ``A tau = b`` and ``N`` an orthonormal basis of the null space of ``A`` (both from
+    one SVD), ``z`` the minimiser of ``tau^T W tau``. ``A tau = A tau_0`` holds whatever
+    the accuracy of ``z``, so the demand is met whenever ``b`` is in the range of ``A``,
+    however the weights condition ``A W^-1 A^T``.
+    """
+    U, s, Vt = np.linalg.svd(A)
+    rank = int(np.sum(s > s[0] * max(A.shape) * np.finfo(float).eps)) if s.size else 0
+    tau = Vt[:rank].T @ ((U[:, :rank].T @ b) / s[:rank])
+    null = Vt[rank:].T
+    if null.shape[1]:
+        weighted = null * weights[:, None]
+        z = np.linalg.lstsq(null.T @ weighted, -(weighted.T @ tau), rcond=None)[0]
+        tau = tau + null @ z
+    return tau
+
+
 def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info: dict,
                           tau: np.ndarray | None = None) -> Outcome:
     """The weighted pseudoinverse's answer to ``problem`` as an allocator outcome.
 
     The closed form (or ``tau``, when the caller already computed it) if it meets the
     demand; otherwise (a singular or ill-conditioned ``A W^-1 A^T``) the least-squares
-    form, which also tells whether the demand is reachable at all. Status SUBOPTIMAL
-    when the demand is met, INFEASIBLE when it is outside the range of ``A``.
+    form, then, if that does not meet the demand either, the null-space form
+    (:func:`weighted_pseudoinverse_nullspace`), which also tells whether the demand is
+    reachable at all. Status SUBOPTIMAL when the demand is met (the base class turns it
+    into BOUNDS_VIOLATED when ``tau`` leaves the bounds), INFEASIBLE when it is outside
+    the range of ``A``.
     """
     try:
         if tau is None:
@@ -197,5 +222,10 @@ def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info:
         pass
     tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
     residual = problem.residual(tau)
+    if not demand_met(problem, residual):
+        other = weighted_pseudoinverse_nullspace(problem.A, problem.b, weights)
+        other_residual = problem.residual(other)
+        if other_residual < residual:
+            tau, residual = other, other_residual
     status = Status.SUBOPTIMAL if demand_met(problem, residual) else Status.INFEASIBLE
     return Outcome(tau, status, info, residual)

@@ -16,7 +16,7 @@ allocator registry only:
 factories: :func:`models.simulate` and the benchmarks read those names as the paper's
 set-up (:func:`make_paper_allocator`).
 
->>> w_fixed()[3]
+>>> float(w_fixed()[3])
 614.0
 >>> counted_joints().tolist()
 [6, 7, 8, 9, 10, 11]

@@ -2,8 +2,11 @@
 
 >>> from allocation import make_allocator                     # doctest: +SKIP
 >>> allocator = make_allocator("taguchi")                      # doctest: +SKIP
->>> result = allocator.allocate(problem)      # one determination, its weights applied
->>> result = allocator.reallocate(problem)    # the last weights again, no search
+>>> result = allocator.allocate(problem)        # doctest: +SKIP
+>>> result = allocator.reallocate(problem)      # doctest: +SKIP
+
+``allocate`` runs one determination and applies its weights; ``reallocate`` applies the
+last weights again, without searching.
 
 The defaults know no vehicle: start weights, objective and orthogonal array derive
 from the problem (see :class:`TaguchiAllocator`); the paper's UVMS set-up is
