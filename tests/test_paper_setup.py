@@ -199,3 +199,14 @@ def test_actuator_model_goes_by_tags_not_by_name():
     finally:
         allocation_registry._registered.pop("test:model-taker")
         allocation_registry._registered.pop("nlp:not-a-model-taker")
+
+
+def test_weights_that_do_not_fit_the_problem_raise_instead_of_failing():
+    problem = AllocationProblem(np.eye(2, 4), [1.0, 1.0], np.ones(4))
+    for allocator, message in ((make_allocator("wpi", weights=np.ones(3)),
+                                "weights have 3 entries, problem has 4"),
+                               (fixed_allocator(), "weights have 12 entries, problem has 4"),
+                               (taguchi_allocator(), "initial_weights have 12 entries")):
+        for call in (allocator.allocate, allocator.reallocate):
+            with pytest.raises(ValueError, match=message):
+                call(problem)
