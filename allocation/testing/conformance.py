@@ -117,12 +117,17 @@ def _residual(problem: AllocationProblem, tau: np.ndarray) -> float:
 
 
 def least_residual(problem: AllocationProblem, bounded: bool = True) -> np.ndarray:
-    """An independent ``argmin ||A tau - b||_2`` (over the bounds when ``bounded``):
-    :func:`scipy.optimize.lsq_linear` (BVLS) with unit-norm columns, dead actuators
-    held at their value."""
+    """An independent ``argmin ||A tau - b||_2`` (over the bounds when ``bounded``).
+
+    In unit-column units (an exact change of variables), dead actuators held at their
+    value: the best of :func:`scipy.optimize.lsq_linear` by BVLS and by TRF and of the
+    least-squares QP ``min ||A x - b||^2`` over the box solved by Clarabel through
+    :mod:`qpsolvers` (BVLS alone has stopped at residuals of 2e-6 on reachable
+    demands with near-dependent rows). Unbounded: ``numpy.linalg.lstsq``.
+    """
     A, b = problem.A, problem.b
     norms = np.sqrt(np.einsum("ij,ij->j", A, A))
-    if not bounded:
+    if not bounded or not (np.isfinite(problem.lower).any() or np.isfinite(problem.upper).any()):
         scale = np.where(norms > 0, norms, 1.0)
         return np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
     lower, upper = problem.lower, problem.upper
@@ -133,12 +138,47 @@ def least_residual(problem: AllocationProblem, bounded: bool = True) -> np.ndarr
     if not free.any():
         return tau
     scale = norms[free]
+    M = A[:, free] / scale
     rest = b - A[:, ~free] @ tau[~free]
-    solution = lsq_linear(A[:, free] / scale, rest,
-                          bounds=(lower[free] * scale, upper[free] * scale),
-                          method="bvls", tol=1e-15, lsq_solver="exact")
-    tau[free] = np.clip(solution.x / scale, lower[free], upper[free])
+    low, high = lower[free] * scale, upper[free] * scale
+    candidates = []
+    for method in ("bvls", "trf"):
+        try:
+            candidates.append(lsq_linear(M, rest, bounds=(low, high), method=method,
+                                         tol=1e-15, lsq_solver="exact").x)
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    candidates.append(_least_squares_qp(M, rest, low, high))
+    best = None
+    for x in candidates:
+        if x is None or not np.all(np.isfinite(x)):
+            continue
+        x = np.clip(x, low, high)
+        if best is None or np.linalg.norm(M @ x - rest) < np.linalg.norm(M @ best - rest):
+            best = x
+    tau[free] = best / scale
     return tau
+
+
+def _least_squares_qp(M, rest, low, high):
+    """``min ||M x - rest||^2`` over the box by Clarabel, as ``min ||r||^2`` s.t.
+    ``M x - r = rest`` (better conditioned than the normal equations); or None."""
+    import qpsolvers
+
+    if "clarabel" not in qpsolvers.available_solvers:
+        return None
+    m, k = M.shape
+    P = np.zeros((k + m, k + m))
+    P[k:, k:] = 2.0 * np.eye(m)
+    qp = qpsolvers.Problem(P=P, q=np.zeros(k + m), A=np.hstack([M, -np.eye(m)]), b=rest,
+                           lb=np.r_[low, np.full(m, -np.inf)], ub=np.r_[high, np.full(m, np.inf)])
+    try:
+        solution = qpsolvers.solve_problem(qp, solver="clarabel", tol_gap_abs=1e-14,
+                                           tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500,
+                                           verbose=False)
+    except Exception:  # a reference that fails is not used
+        return None
+    return None if solution.x is None else solution.x[:k]
 
 
 # -- one result ----------------------------------------------------------------------------
@@ -169,7 +209,8 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
       with ``tau`` inside the bounds and the least residual ``||A tau - b||_2`` within
       the bounds (against :func:`least_residual`, relative ``1e-6`` plus the demand
       tolerance); otherwise only when no ``tau`` at all meets the demand, with the
-      least unbounded residual;
+      least unbounded residual. Besides, an allocator that respects bounds must not
+      return INFEASIBLE when :func:`least_residual` meets the demand;
     * FAILED: ``info["error"]`` says why; ``tau`` inside the bounds.
     """
     out: list[Violation] = []
@@ -267,6 +308,10 @@ def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Viola
                                  f"{violation:.3g}"))
         best = least_residual(p)
         what = "bounded"
+        if not case.reachable and _residual(p, best) <= demand_tolerance(p, best):
+            out.append(Violation("infeasible_on_reachable", f"INFEASIBLE but the least "
+                                 f"bounded residual meets the demand "
+                                 f"({_residual(p, best):.3g})"))
     else:
         best = least_residual(p, bounded=False)
         what = "unbounded"
