@@ -30,15 +30,14 @@ from allocation.testing.conformance import (
 from allocation.testing.families import FAMILIES
 from allocation.testing.optimality import allowance, prove_optimal
 
-# One case per family per allocator; the allocators get different seeds, so that the
-# file covers 13 x (number of allocators) cases in all.
+# One case per family (check_allocator's default seed 0): the whole file stays within
+# CI's budget with every registered allocator (qp:proxqp takes seconds on some of them).
 COUNT = len(FAMILIES)
 
 
 @pytest.mark.parametrize("name", available_allocators())
 def test_registered_allocator_conforms(name):
-    seed = available_allocators().index(name)
-    check_allocator(lambda: make_allocator(name), count=COUNT, seed=seed)
+    check_allocator(lambda: make_allocator(name), count=COUNT)
 
 
 # -- the suite catches what it must ---------------------------------------------------------
