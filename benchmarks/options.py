@@ -95,6 +95,11 @@ def split_names(text: str | Sequence[str] | None) -> list[str]:
     return [item.strip() for item in items if item.strip()]
 
 
+def every_allocator() -> list[str]:
+    """``fixed`` (the paper's baseline on the UVMS) and every available allocator."""
+    return [FIXED, *available_allocators()]
+
+
 def allocator_names(text: str | Sequence[str] | None, *, default: Sequence[str] | None = None,
                     skip: str | Sequence[str] | None = None,
                     option: str = "--allocators") -> list[str]:

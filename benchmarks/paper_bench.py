@@ -19,6 +19,7 @@ from typing import Any
 from .options import (
     add_sweep_arguments,
     allocator_names,
+    every_allocator,
     positive_float,
     positive_int,
     scenario_names,
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
     names = allocator_names(args.allocators, default=d["valve_allocators"])
-    snapshot_names = allocator_names(args.snapshot_allocators,
+    snapshot_names = allocator_names(args.snapshot_allocators, default=every_allocator(),
                                      option="--snapshot-allocators")
     scenarios = scenario_names(None, d["snapshot_scenarios"])
     valve = valve_tasks(names, ["paper"], [args.seed], duration=args.duration,

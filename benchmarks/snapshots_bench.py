@@ -50,6 +50,7 @@ from .options import (
     add_sweep_arguments,
     allocator_names,
     check_params,
+    every_allocator,
     make_named_allocator,
     positive_float,
     positive_int,
@@ -229,8 +230,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uvms-bench snapshots``."""
     s, budget = settings()["snapshots"], settings()["budget"]
     parser.add_argument("--allocators", default=None,
-                        help="comma-separated names (default: every available allocator; "
-                             "'fixed' is wpi with W_fixed, 'taguchi' the paper's search)")
+                        help="comma-separated names (default: fixed and every available "
+                             "allocator; 'fixed' is wpi with W_fixed, 'taguchi' the paper's "
+                             "search)")
     parser.add_argument("--skip", default=None, metavar="NAMES",
                         help="comma-separated allocators to leave out, e.g. the slow "
                              "nlp:ipopt,qp:clarabel")
@@ -380,7 +382,7 @@ def snapshots_header(report: dict[str, Any], scenarios: Sequence[str],
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """``uvms-bench snapshots``: print the table, return the JSON-able results."""
-    names = allocator_names(args.allocators, skip=args.skip)
+    names = allocator_names(args.allocators, default=every_allocator(), skip=args.skip)
     scenarios = scenario_names(args.scenarios, settings()["snapshots"]["scenarios"])
     report = run_snapshots(names, scenarios, args.seeds, count=args.count, repeat=args.repeat,
                            duration=args.duration, params=args.params, overrides=args.overrides,

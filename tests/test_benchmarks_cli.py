@@ -64,7 +64,7 @@ def test_snapshots_json_csv_and_exact_gaps(tmp_path, capsys):
                "--scenarios", "paper,rusty_current", "--workers", "1",
                "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "s.csv"))
     report = _json(tmp_path / "s.json")
-    assert set(report["allocators"]) == {*available_allocators()}
+    assert set(report["allocators"]) == {"fixed", *available_allocators()}
     assert report["problems"] == 12 and report["reference_optimal"] == 12
     # f* is the best optimal objective of all exact allocators, so a qp (or any exact
     # allocator) that stops above the others shows gap_max > 0, and one that gets below
