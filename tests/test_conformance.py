@@ -27,12 +27,12 @@ from allocation.testing.conformance import (
     replay,
     seeded_cases,
 )
-from allocation.testing.families import FAMILIES
+from allocation.testing.families import ALL_FAMILIES
 from allocation.testing.optimality import allowance, prove_optimal
 
 # One case per family (check_allocator's default seed 0): the whole file stays within
 # CI's budget with every registered allocator (qp:proxqp takes seconds on some of them).
-COUNT = len(FAMILIES)
+COUNT = len(ALL_FAMILIES)
 
 
 @pytest.mark.parametrize("name", available_allocators())

@@ -24,7 +24,7 @@ from allocation.testing.conformance import (
     least_residual,
     result_violations,
 )
-from allocation.testing.families import FAMILIES
+from allocation.testing.families import ALL_FAMILIES
 from allocation.testing.optimality import allowance, demand_tolerance, prove_optimal
 from allocation.testing.strategies import Drawn, family_cases
 
@@ -49,7 +49,7 @@ def _kkt_proof(drawn: Drawn, name: str, result):
     return verdict
 
 
-@pytest.mark.parametrize("family", list(FAMILIES))
+@pytest.mark.parametrize("family", list(ALL_FAMILIES))
 @PROPERTY
 @given(data=st.data())
 def test_exact_allocators_are_optimal_and_agree(exact_allocators, family, data):
@@ -90,7 +90,7 @@ def test_exact_allocators_are_optimal_and_agree(exact_allocators, family, data):
             assert norm <= least * (1 + 1e-6) + demand_tolerance(p, r.tau), (name, drawn)
 
 
-@pytest.mark.parametrize("family", list(FAMILIES))
+@pytest.mark.parametrize("family", list(ALL_FAMILIES))
 @settings(max_examples=3 * EXAMPLES, deadline=None)
 @given(data=st.data())
 def test_bound_blind_allocators_never_report_a_broken_bound_as_success(family, data):
@@ -104,7 +104,7 @@ def test_bound_blind_allocators_never_report_a_broken_bound_as_success(family, d
             assert result.residual <= demand_tolerance(p, result.tau), (name, drawn)
 
 
-@pytest.mark.parametrize("family", list(FAMILIES))
+@pytest.mark.parametrize("family", list(ALL_FAMILIES))
 def test_strategies_draw_their_family(family):
     @settings(max_examples=5, deadline=None)
     @given(family_cases(family))

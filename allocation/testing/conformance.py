@@ -48,7 +48,7 @@ from ..base import AllocatorTags
 from ..problem import AllocationProblem
 from ..result import Allocation, Status
 from ..settings import BOUND_TOL
-from .families import FAMILIES, Case, draw_case
+from .families import ALL_FAMILIES, Case, draw_case
 from .optimality import allowance, demand_tolerance, prove_optimal
 
 #: Relative and absolute slack of "least possible residual" for INFEASIBLE results.
@@ -86,12 +86,14 @@ def replay(family: str, seed: int) -> Case:
 
 def seeded_cases(count: int, seed: int = 0,
                  families: Sequence[str] | None = None) -> list[SeededCase]:
-    """``count`` cases cycling over ``families`` (default all), each drawn from its own
+    """``count`` cases cycling over ``families`` (default all, :data:`ALL_FAMILIES`
+    of :mod:`~allocation.testing.families`), each drawn from its own
     seed ``seed * 1e6 + k`` so that any one can be replayed alone."""
-    names = list(FAMILIES) if families is None else list(families)
-    unknown = [name for name in names if name not in FAMILIES]
+    names = list(ALL_FAMILIES) if families is None else list(families)
+    unknown = [name for name in names if name not in ALL_FAMILIES]
     if unknown:
-        raise ValueError(f"unknown problem families {unknown}; known: {', '.join(FAMILIES)}")
+        raise ValueError(f"unknown problem families {unknown}; known: "
+                         f"{', '.join(ALL_FAMILIES)}")
     out = []
     for k in range(count):
         family = names[k % len(names)]
@@ -667,7 +669,7 @@ def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 
         first quarter of them (at least 2), the shape check up to 6 of distinct shapes.
     seed : int
     families : list of str, optional
-        Keys of :data:`allocation.testing.families.FAMILIES`.
+        Keys of :data:`allocation.testing.families.ALL_FAMILIES`.
     max_failed_share : float
         FAILED results allowed, as a share of ``count`` (rounded down).
     skip : names of :data:`CHECKS` not to run.

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..problem import AllocationProblem
+from ..problem import ActuatorSet, AllocationProblem
 
 
 @dataclass(frozen=True)
@@ -272,13 +272,73 @@ FAMILIES: dict[str, Callable[[np.random.Generator], Case]] = {
 """Every family by name, each ``rng -> Case``."""
 
 
+def per_step_bounds(rng: np.random.Generator) -> Case:
+    """One actuator set, then a step's own bounds inside its box: rate limits around a
+    previous effort, actuators failed at a value (``lower == upper`` this step only)."""
+    m, n = _shape(rng)
+    A = rng.normal(size=(m, n))
+    cost = _costs(rng, n)
+    box_lower, box_upper = -rng.uniform(0.5, 4.0, size=n), rng.uniform(0.5, 4.0, size=n)
+    box_lower[rng.random(n) < 0.2] = -np.inf
+    box_upper[rng.random(n) < 0.2] = np.inf
+    actuators = ActuatorSet(cost, box_lower, box_upper)
+    previous = np.clip(rng.normal(size=n), box_lower, box_upper)
+    rate = rng.uniform(0.05, 1.0, size=n)
+    lower = np.maximum(box_lower, previous - rate)
+    upper = np.minimum(box_upper, previous + rate)
+    failed = rng.random(n) < 0.2
+    lower[failed] = upper[failed] = np.where(rng.random(n) < 0.5, 0.0, previous)[failed] \
+        .clip(box_lower[failed], box_upper[failed])
+    tau0 = lower + rng.random(n) * (upper - lower)
+    at_bound = rng.random(n) < 0.2
+    tau0[at_bound] = np.where(rng.random(n) < 0.5, lower, upper)[at_bound]
+    return Case("per_step_bounds", actuators.problem(A, A @ tau0, lower, upper), True)
+
+
+def small_zero_cost_columns(rng: np.random.Generator) -> Case:
+    """Zero-cost actuators whose columns are 1e-3 .. 1e-7 of the others', with loose or
+    no bounds: the optimum leans on them hard, and a tie-break cost set in the
+    efforts' units weighs them wrongly."""
+    m, n = _shape(rng)
+    n = max(n, 2)
+    # Few rows, so that the cheap actuators often span them alone (then only the boxes
+    # that exclude 0 cost anything at the optimum).
+    m = int(rng.integers(1, min(3, n - 1) + 1)) if rng.random() < 0.7 else min(m, n - 1)
+    A = rng.normal(size=(m, n))
+    cost = _costs(rng, n, zero_share=0.0)
+    cheap = rng.random(n) < 0.4
+    cheap[int(rng.integers(n))] = True
+    cost[cheap] = 0.0
+    A[:, cheap] *= 10.0 ** rng.uniform(-7.0, -3.0, size=int(cheap.sum()))
+    tau0 = rng.normal(scale=2.0, size=n)
+    lower, upper = _box(rng, tau0)
+    loose = cheap & (rng.random(n) < 0.5)
+    lower[loose], upper[loose] = tau0[loose] - 1e8, tau0[loose] + 1e8
+    free = cheap & ~loose & (rng.random(n) < 0.7)
+    lower[free], upper[free] = -np.inf, np.inf
+    return Case("small_zero_cost_columns", AllocationProblem(A, A @ tau0, cost, lower, upper),
+                True)
+
+
+MORE_FAMILIES: dict[str, Callable[[np.random.Generator], Case]] = {
+    "per_step_bounds": per_step_bounds,
+    "small_zero_cost_columns": small_zero_cost_columns,
+}
+"""Families added after :data:`FAMILIES` was fixed (kept apart so that :func:`cases` and
+the benchmarks built on it draw the same problems as before); :func:`draw_case` knows
+them, :data:`ALL_FAMILIES` holds both."""
+
+ALL_FAMILIES: dict[str, Callable[[np.random.Generator], Case]] = {**FAMILIES, **MORE_FAMILIES}
+
+
 def draw_case(family: str, rng: np.random.Generator) -> Case:
-    """One problem of ``family`` (a key of :data:`FAMILIES`) drawn with ``rng``."""
+    """One problem of ``family`` (a key of :data:`FAMILIES` or :data:`MORE_FAMILIES`)
+    drawn with ``rng``."""
     try:
-        generator = FAMILIES[family]
+        generator = ALL_FAMILIES[family]
     except KeyError:
         raise ValueError(f"unknown problem family {family!r}; known: "
-                         f"{', '.join(FAMILIES)}") from None
+                         f"{', '.join(ALL_FAMILIES)}") from None
     return generator(rng)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .families import FAMILIES, Case, draw_case
+from .families import ALL_FAMILIES, Case, draw_case
 
 #: Seeds drawn, as numpy's default_rng takes them.
 MAX_SEED = 2**32 - 1
@@ -44,11 +44,11 @@ def _draw(family: str, seed: int) -> Drawn:
 
 
 def family_cases(family: str):
-    """Cases of one family (a key of :data:`~allocation.testing.families.FAMILIES`)."""
+    """Cases of one family (a key of :data:`~allocation.testing.families.ALL_FAMILIES`)."""
     from hypothesis import strategies as st
 
-    if family not in FAMILIES:
-        raise ValueError(f"unknown problem family {family!r}; known: {', '.join(FAMILIES)}")
+    if family not in ALL_FAMILIES:
+        raise ValueError(f"unknown problem family {family!r}; known: {', '.join(ALL_FAMILIES)}")
     return st.integers(0, MAX_SEED).map(lambda seed: _draw(family, seed))
 
 
@@ -56,10 +56,10 @@ def any_cases(families: Sequence[str] | None = None):
     """Cases of any of ``families`` (default all)."""
     from hypothesis import strategies as st
 
-    names = list(FAMILIES) if families is None else list(families)
+    names = list(ALL_FAMILIES) if families is None else list(families)
     return st.sampled_from(names).flatmap(family_cases)
 
 
 def strategies() -> dict:
     """One strategy per family, by name."""
-    return {family: family_cases(family) for family in FAMILIES}
+    return {family: family_cases(family) for family in ALL_FAMILIES}
