@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from allocation import Allocation, AllocationProblem, Allocator
+from allocation import ActuatorSet, Allocation, Allocator
 
 from .model import ACTUATOR_NAMES, UvmsModel, compute_dynamics, compute_kinematics
 from .thrusters import ThrusterModel
@@ -63,13 +63,13 @@ class Controller:
         self.kp = np.array(p["control.kp"], dtype=float)
         self.kd = np.array(p["control.kd"], dtype=float)
         self.valve_friction_feedforward = bool(p["control.valve_friction_feedforward"])
-        self.cost = np.array([p["control.vehicle_cost"]] * 6 + [p["control.joint_cost"]] * 6,
-                             dtype=float)
-        self.lower, self.upper = allocation_bounds(model)
-        self.names = ACTUATOR_NAMES
+        cost = np.array([p["control.vehicle_cost"]] * 6 + [p["control.joint_cost"]] * 6,
+                        dtype=float)
+        lower, upper = allocation_bounds(model)
+        # What is constant over the run (names, cost, box limits), validated once; each
+        # step makes its problem from it with the step's A and b only.
+        self.actuators = ActuatorSet(cost, lower, upper, ACTUATOR_NAMES)
         self._previous_tau: np.ndarray | None = None
-        # Cost, bounds and names are validated once; each step swaps in A and b only.
-        self._problem: AllocationProblem | None = None
 
     def demand(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
                qdd_d: np.ndarray, time: float | None = None) -> np.ndarray:
@@ -100,12 +100,7 @@ class Controller:
             Whether this step called ``allocate`` (a search) rather than ``reallocate``.
         """
         u = self.demand(q, qd, q_d, qd_d, qdd_d, time)
-        if self._problem is None:
-            problem = AllocationProblem(self.data.Gamma.T, u, self.cost, self.lower, self.upper,
-                                        self.names)
-        else:
-            problem = self._problem.updated(self.data.Gamma.T, u)
-        self._problem = problem
+        problem = self.actuators.problem(self.data.Gamma.T, u)
         searched = k % self.search_every == 0
         call = self.allocator.allocate if searched else self.allocator.reallocate
         allocation = call(problem, self._previous_tau)
