@@ -148,7 +148,7 @@ def test_suite_catches_infeasible_on_reachable_and_wrong_best_effort():
     assert "[infeasible_on_reachable]" in message
     message = _failing_check(check_statuses, _ClippedLeastSquaresInfeasible,
                              seeded_cases(40, 0, ["unreachable"]))
-    assert "not the least: lsq_linear (bounded) reaches" in message
+    assert "not the least: the bounded least squares reaches" in message
 
 
 def test_suite_catches_failures_without_reason_and_too_many_failures():

@@ -302,14 +302,17 @@ def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Viola
     out = []
     norm = float(np.linalg.norm(p.A @ tau - p.b))
     if tags.respects_bounds:
+        best = least_residual(p)
+        what = "bounded"
         if case.reachable:
-            out.append(Violation("infeasible_on_reachable", "INFEASIBLE on a demand reachable "
-                                 "by construction"))
+            out.append(Violation("infeasible_on_reachable", f"INFEASIBLE (max residual "
+                                 f"{_residual(p, tau):.3g}) on a demand reachable by "
+                                 f"construction (the bounded least squares here reaches "
+                                 f"{_residual(p, best):.3g}, tolerance "
+                                 f"{demand_tolerance(p, best):.3g})"))
         if not kept:
             out.append(Violation("untrue_infeasible", f"INFEASIBLE but tau leaves the bounds by "
                                  f"{violation:.3g}"))
-        best = least_residual(p)
-        what = "bounded"
         if not case.reachable and _residual(p, best) <= demand_tolerance(p, best):
             out.append(Violation("infeasible_on_reachable", f"INFEASIBLE but the least "
                                  f"bounded residual meets the demand "
@@ -323,7 +326,7 @@ def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Viola
     least = float(np.linalg.norm(p.A @ best - p.b))
     if norm > least * (1 + LEAST_RESIDUAL_RTOL) + demand_tolerance(p, tau):
         out.append(Violation("untrue_infeasible", f"INFEASIBLE with ||A tau - b|| = {norm:.12g},"
-                             f" not the least: lsq_linear ({what}) reaches {least:.12g}"))
+                             f" not the least: the {what} least squares reaches {least:.12g}"))
     return out
 
 
