@@ -21,6 +21,7 @@ from allocation.testing.conformance import (
     campaign,
     check_allocator,
     check_bad_input,
+    check_reallocate,
     check_repeatable,
     check_shape_changes,
     check_statuses,
@@ -116,6 +117,23 @@ class _Stateful(_Wrapping):
         return Outcome(tau, result.status, dict(result.info))
 
 
+class _StaleReuse(_Wrapping):
+    """Searching: ``reallocate`` answers with the last allocated problem's ``tau`` and
+    claims it OPTIMAL for the new problem."""
+
+    tags = AllocatorTags(exact=True, searching=True)
+
+    def alter(self, problem, result):
+        self.last = result.tau
+        return Outcome(result.tau, result.status, dict(result.info))
+
+    def _solve_reusing(self, problem, warm_start):
+        last = getattr(self, "last", None)
+        if last is None:
+            return self._solve(problem, warm_start)
+        return Outcome(last, Status.OPTIMAL, {})
+
+
 class _DuckTyped:
     """An allocator not built on Allocator, that accepts anything."""
 
@@ -162,6 +180,14 @@ def test_suite_catches_history_dependence():
     cases = seeded_cases(26)
     assert "second call: tau differs" in _failing_check(check_repeatable, _Noisy, cases)
     assert "from a fresh allocator" in _failing_check(check_shape_changes, _Stateful, cases)
+
+
+def test_suite_catches_a_stale_reallocate():
+    cases = conformance._pairs_of_same_n(seeded_cases(60))
+    message = _failing_check(check_reallocate, _StaleReuse, cases)
+    # The stale tau misses the new demand: allocate's own check turns the claim into
+    # FAILED, which a reuse must not be.
+    assert "reallocate after allocate on" in message and "[failed] FAILED" in message
 
 
 def test_suite_catches_accepting_bad_input():

@@ -22,6 +22,8 @@ with :func:`replay`:
   (:func:`result_violations` says what each status promises and how it is checked);
 * :func:`check_warm_starts`: the same with warm starts (the optimum, zeros, another
   problem's ``tau``);
+* :func:`check_reallocate`: the same from ``reallocate`` after ``allocate`` on another
+  problem of the same ``n`` (a searching allocator's reuse);
 * :func:`check_shape_changes`: one allocator object fed problems of different ``n``
   and ``m`` in any order answers as fresh objects do;
 * :func:`check_repeatable`: the same problem twice gives the same ``tau``.
@@ -539,9 +541,9 @@ def check_statuses(make: Callable[[], object], cases: Sequence[SeededCase], *,
 
 
 def check_warm_starts(make: Callable[[], object], cases: Sequence[SeededCase]) -> None:
-    """Truthful statuses when warm-started from the problem's own answer, from zeros and
-    from the answer to the previous problem of the same ``n`` (a controller's case), on
-    the cases whose cold answer is truthful."""
+    """Truthful statuses, and no FAILED, when warm-started from the problem's own answer,
+    from zeros and from the answer to the previous problem of the same ``n`` (a
+    controller's case), on the cases whose cold answer is truthful and not FAILED."""
     allocator = make()
     name = getattr(allocator, "name", repr(allocator))
     previous: dict[int, np.ndarray] = {}
@@ -549,7 +551,7 @@ def check_warm_starts(make: Callable[[], object], cases: Sequence[SeededCase]) -
     for seeded in cases:
         p = seeded.problem
         first, error = _allocate(allocator, seeded)
-        if error or result_violations(seeded.case, first, allocator.tags):
+        if error or result_violations(seeded.case, first, allocator.tags) or _failed(first):
             continue  # check_statuses reports it: here only what the warm start breaks
         starts = {"own answer": first.tau, "zeros": np.zeros(p.n)}
         if p.n in previous:
@@ -558,12 +560,46 @@ def check_warm_starts(make: Callable[[], object], cases: Sequence[SeededCase]) -
             result, error = _allocate(allocator, seeded, warm_start=np.array(warm))
             violations = [error] if error else result_violations(seeded.case, result,
                                                                  allocator.tags)
+            violations += _failed(result)
             if violations:
                 findings.append(Finding(seeded, f"warm start from {label}: "
                                         f"{'exception' if result is None else result.status}",
                                         violations))
         previous[p.n] = first.tau
     _fail(f"{name}: warm starts", findings)
+
+
+def _failed(result) -> list[Violation]:
+    """A FAILED result where the plain call succeeded (warm starts, reuse) is a finding."""
+    if isinstance(result, Allocation) and result.status is Status.FAILED:
+        error = result.info.get("error") if isinstance(result.info, dict) else None
+        return [Violation("failed", f"FAILED: {error}")]
+    return []
+
+
+def check_reallocate(make: Callable[[], object], cases: Sequence[SeededCase]) -> None:
+    """Truthful statuses, and no FAILED, from ``reallocate``, with ``cases`` taken in
+    pairs of the same ``n``: ``reallocate`` on the first (before any ``allocate`` of
+    that size, or after the previous pair's), ``allocate`` on it, then ``reallocate``
+    on the second (a
+    controller that searches every few steps and reuses what it found in between)."""
+    allocator = make()
+    name = getattr(allocator, "name", repr(allocator))
+    findings = []
+    for first, second in zip(cases[::2], cases[1::2], strict=False):
+        for current, label in ((first, "before allocate"),
+                               (second, f"after allocate on {first}")):
+            if current is second:
+                _allocate(allocator, first)
+            result, error = _allocate(allocator, current, reuse=True)
+            violations = [error] if error else result_violations(current.case, result,
+                                                                 allocator.tags)
+            violations += _failed(result)
+            if violations:
+                findings.append(Finding(current, f"reallocate {label}: "
+                                        f"{'exception' if result is None else result.status}",
+                                        violations))
+    _fail(f"{name}: reallocate", findings)
 
 
 def _same_answer(a: Allocation, b: Allocation, problem: AllocationProblem, rtol: float) -> str:
@@ -640,6 +676,19 @@ def check_repeatable(make: Callable[[], object], cases: Sequence[SeededCase], *,
     _fail(f"{name}: repeatability", findings)
 
 
+def _pairs_of_same_n(cases: Sequence[SeededCase], limit: int = 8) -> list[SeededCase]:
+    """Up to ``limit`` pairs of cases with the same ``n``, each pair in a row."""
+    by_n: dict[int, list[SeededCase]] = {}
+    for seeded in cases:
+        by_n.setdefault(seeded.problem.n, []).append(seeded)
+    out: list[SeededCase] = []
+    for group in by_n.values():
+        for first, second in zip(group[::2], group[1::2], strict=False):
+            if len(out) < 2 * limit:
+                out += [first, second]
+    return out
+
+
 @dataclass
 class ConformanceReport:
     """What :func:`check_allocator` ran: the status campaign's report and the checks."""
@@ -652,7 +701,8 @@ class ConformanceReport:
         return self.statuses.examples
 
 
-CHECKS = ("interface", "bad_input", "statuses", "warm_starts", "shape_changes", "repeatable")
+CHECKS = ("interface", "bad_input", "statuses", "warm_starts", "reallocate", "shape_changes",
+          "repeatable")
 
 
 def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 0,
@@ -698,6 +748,8 @@ def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 
                 report = check_statuses(make, cases, max_failed_share=max_failed_share)
             elif check == "warm_starts":
                 check_warm_starts(make, subset)
+            elif check == "reallocate":
+                check_reallocate(make, _pairs_of_same_n(cases))
             elif check == "shape_changes":
                 check_shape_changes(make, cases)
             elif check == "repeatable":
