@@ -581,8 +581,8 @@ def check_reallocate(make: Callable[[], object], cases: Sequence[SeededCase]) ->
     """Truthful statuses, and no FAILED, from ``reallocate``, with ``cases`` taken in
     pairs of the same ``n``: ``reallocate`` on the first (before any ``allocate`` of
     that size, or after the previous pair's), ``allocate`` on it, then ``reallocate``
-    on the second (a
-    controller that searches every few steps and reuses what it found in between)."""
+    on the second (a controller that searches every few steps and reuses what it
+    found in between)."""
     allocator = make()
     name = getattr(allocator, "name", repr(allocator))
     findings = []
