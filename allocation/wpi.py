@@ -200,30 +200,54 @@ def weighted_pseudoinverse_nullspace(A: np.ndarray, b: np.ndarray,
     return tau
 
 
+def dead_held(problem: AllocationProblem) -> AllocationProblem:
+    """``problem`` with its dead actuators (``lower == upper``) held: their columns of
+    ``A`` zeroed and their effort moved into ``b``, so that the pseudoinverse rules
+    (which would move them like any other) leave them at 0; :func:`restore_dead` puts
+    their values back. ``problem`` itself when none is dead."""
+    fixed = problem.fixed
+    if not fixed.any():
+        return problem
+    A = problem.A.copy()
+    A[:, fixed] = 0.0
+    return problem.updated(A, problem.b - problem.A[:, fixed] @ problem.lower[fixed])
+
+
+def restore_dead(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
+    """``tau`` (from :func:`dead_held`'s problem) with the dead actuators at their value."""
+    fixed = problem.fixed
+    if fixed.any():
+        tau = tau.copy()
+        tau[fixed] = problem.lower[fixed]
+    return tau
+
+
 def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info: dict,
                           tau: np.ndarray | None = None) -> Outcome:
     """The weighted pseudoinverse's answer to ``problem`` as an allocator outcome.
 
-    The closed form (or ``tau``, when the caller already computed it) if it meets the
-    demand; otherwise (a singular or ill-conditioned ``A W^-1 A^T``) the least-squares
-    form, then, if that does not meet the demand either, the null-space form
+    Dead actuators are held at their value (:func:`dead_held`). The closed form (or
+    ``tau``, when the caller already computed it) if it meets the demand; otherwise (a
+    singular or ill-conditioned ``A W^-1 A^T``) the least-squares form, then, if that
+    does not meet the demand either, the null-space form
     (:func:`weighted_pseudoinverse_nullspace`), which also tells whether the demand is
     reachable at all. Status SUBOPTIMAL when the demand is met (the base class turns it
     into BOUNDS_VIOLATED when ``tau`` leaves the bounds), INFEASIBLE when it is outside
     the range of ``A``.
     """
+    live = dead_held(problem)
     try:
         if tau is None:
-            tau = weighted_pseudoinverse(problem.A, problem.b, weights)
+            tau = restore_dead(problem, weighted_pseudoinverse(live.A, live.b, weights))
         residual = problem.residual(tau)
         if demand_met(problem, residual):
             return Outcome(tau, Status.SUBOPTIMAL, info, residual)
     except np.linalg.LinAlgError:
         pass
-    tau = weighted_pseudoinverse_lstsq(problem.A, problem.b, weights)
+    tau = restore_dead(problem, weighted_pseudoinverse_lstsq(live.A, live.b, weights))
     residual = problem.residual(tau)
     if not demand_met(problem, residual):
-        other = weighted_pseudoinverse_nullspace(problem.A, problem.b, weights)
+        other = restore_dead(problem, weighted_pseudoinverse_nullspace(live.A, live.b, weights))
         other_residual = problem.residual(other)
         if other_residual < residual:
             tau, residual = other, other_residual

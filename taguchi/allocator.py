@@ -26,7 +26,13 @@ import numpy as np
 
 from allocation.base import Allocator, AllocatorTags, Outcome
 from allocation.problem import AllocationProblem
-from allocation.wpi import pseudoinverse_outcome, validate_weights, weighted_pseudoinverse
+from allocation.wpi import (
+    dead_held,
+    pseudoinverse_outcome,
+    restore_dead,
+    validate_weights,
+    weighted_pseudoinverse,
+)
 
 from .arrays import basic_factors, smallest_array_for
 from .search import SearchPlan, Trace
@@ -330,7 +336,8 @@ class TaguchiAllocator(Allocator):
             if self.reset is False:
                 d0 = last[1]
         limit_aware = self.objective == "limit_aware"
-        return plan.search.determine(problem.A, problem.b, w0, d0, self.iterations,
+        live = dead_held(problem)  # dead actuators held at their value, out of the search
+        return plan.search.determine(live.A, live.b, w0, d0, self.iterations,
                                      self._counted_vector(problem) if counted is None
                                      else counted,
                                      lower=problem.lower, upper=problem.upper,
@@ -350,7 +357,8 @@ class TaguchiAllocator(Allocator):
         try:
             trace = self.determine(problem, counted)
             weights = trace.weights[-1]
-            tau = weighted_pseudoinverse(problem.A, problem.b, weights)
+            live = dead_held(problem)
+            tau = restore_dead(problem, weighted_pseudoinverse(live.A, live.b, weights))
         except (np.linalg.LinAlgError, FloatingPointError) as exc:
             # A (nearly) rank-deficient A, an arm singularity, or efforts that overflow:
             # the experiments cannot be compared, so apply the last weights by the
@@ -360,9 +368,13 @@ class TaguchiAllocator(Allocator):
             return outcome
         y = self._y(problem, counted, tau)
         applied = "final"
-        best_y = float(trace.best_y.min())
+        # The search's y leaves out the dead actuators' fixed effort: add it back.
+        fixed = problem.fixed
+        best_y = float(trace.best_y.min()) + float(counted[fixed] @ problem.lower[fixed] ** 2)
         if self.return_best and best_y < y:
-            weights, tau, y, applied = trace.best_weights, trace.best_tau, best_y, "best"
+            weights, tau, applied = trace.best_weights, restore_dead(problem, trace.best_tau), \
+                "best"
+            y = self._y(problem, counted, tau)
         self._last[problem.n] = (weights.copy(), trace.d[-1].copy())
         self._last_n = problem.n
         info = {"solver": self.name, "iterations": trace.iterations, "weights": trace.weights,

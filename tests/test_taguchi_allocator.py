@@ -389,3 +389,18 @@ def test_a_result_outside_the_bounds_is_never_success():
         result = allocator.allocate(tight)
         assert result.status is Status.BOUNDS_VIOLATED and not result.success
         assert result.bound_violation > 0 and result.residual < 1e-8
+
+
+@pytest.mark.parametrize("name", ["wpi", "taguchi"])
+def test_dead_actuators_are_held_by_the_pseudoinverse_methods(name):
+    # A dead thruster (lower == upper) stays where it is; the others meet the demand.
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(3, 8))
+    lower, upper = -10 * np.ones(8), 10 * np.ones(8)
+    lower[[1, 5]] = upper[[1, 5]] = [0.0, 2.0]
+    problem = AllocationProblem(A, rng.normal(size=3), np.ones(8), lower, upper)
+    allocator = make_allocator(name)
+    for result in (allocator.allocate(problem), allocator.reallocate(problem)):
+        assert result.tau[[1, 5]].tolist() == [0.0, 2.0], name
+        assert result.residual <= 1e-8 * max(1.0, np.abs(problem.b).max()), name
+        assert result.status is Status.SUBOPTIMAL, (name, result.status)
