@@ -222,3 +222,33 @@ def test_cases_replay_from_their_seed():
     with pytest.raises(ValueError, match="unknown checks"):
         check_allocator(_DuckTyped, skip=["nonsense"])
     assert conformance.CHECKS[0] == "interface"
+
+
+# -- cases the campaigns found (tests/test_families.py -m slow), kept as regressions -------
+
+FOUND = [
+    # Every exact allocator claimed OPTIMAL at 0.0229495012 while tau = (upper_0, 0, 0, 0,
+    # 4.19e6) meets the demand at 0.0229491888 (1.4e-5 lower): the zero-cost actuator 4
+    # has a column of norm 1.3e-6 and no bounds.
+    ("column_scales", 1008244),
+    # INFEASIBLE on reachable demands: near-dependent rows (singular values down to 2e-5
+    # of 12), where BVLS stops at a residual of 2e-6 (feasible points exist).
+    ("dependent_rows", 1001137),
+    ("dependent_rows", 1003681),
+    # INFEASIBLE on a reachable demand with no bounds at all (columns 1e-6 .. 1e4).
+    ("column_scales", 1004097),
+    # The bound-blind rules called a demand in the range of A unreachable.
+    ("column_scales", 1000613),
+]
+
+
+@pytest.mark.parametrize(("family", "seed"), FOUND)
+def test_cases_found_by_the_campaigns(family, seed):
+    case = replay(family, seed)
+    findings = []
+    for name in available_allocators():
+        allocator = make_allocator(name)
+        violations = conformance.result_violations(case, allocator.allocate(case.problem),
+                                                   allocator.tags)
+        findings += [f"{name}: [{v.category}] {v.message}" for v in violations]
+    assert not findings, f"{family} seed {seed}:\n" + "\n".join(findings)
