@@ -1,4 +1,4 @@
-"""Property tests over the problem families: the exact allocators reach the optimum,
+"""Property tests over the problem families: every exact allocator reaches the optimum,
 proven here by KKT multipliers fitted by the tests themselves (a duality gap,
 allocation.testing.optimality, no solver's word) and by agreement of independent
 backends; every status is checked against what it promises.
@@ -29,9 +29,6 @@ from allocation.testing.optimality import allowance, demand_tolerance, prove_opt
 from allocation.testing.strategies import Drawn, family_cases
 
 EXACT = [name for name in available_allocators() if make_allocator(name).tags.exact]
-# proxqp takes seconds on some cost_decades problems (14 s seen on a 12 x 13 one); it is
-# run by the conformance tests and the slow campaign, not on every example here.
-FAST_EXACT = [name for name in EXACT if name != "qp:proxqp"]
 EXAMPLES = 12 if os.environ.get("CI") else 40
 PROPERTY = settings(max_examples=EXAMPLES, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow,
@@ -40,7 +37,7 @@ PROPERTY = settings(max_examples=EXAMPLES, deadline=None,
 
 @pytest.fixture(scope="module")
 def exact_allocators():
-    return {name: make_allocator(name) for name in FAST_EXACT}
+    return {name: make_allocator(name) for name in EXACT}
 
 
 def _kkt_proof(drawn: Drawn, name: str, result):
