@@ -63,8 +63,13 @@ def test_exact_allocators_are_optimal_and_agree(exact_allocators, family, data):
         if result.status is Status.FAILED:
             assert result.info.get("error"), (name, drawn, result.info)
     if case.reachable:
-        assert verdicts, f"no exact allocator proved an optimum on {drawn!r}: " + \
-            str({name: (r.status.name, r.info.get("uncertified")) for name, r in results.items()})
+        # An exact allocator must certify the optimum of a feasible problem; say whether
+        # the answers it did not certify are optimal all the same (a certificate miss).
+        assert verdicts, f"no exact allocator certified an optimum on {drawn!r}: " + str({
+            name: (r.status.name, r.info.get("uncertified"),
+                   "optimal all the same (proven here)" if r.status is Status.SUBOPTIMAL
+                   and prove_optimal(p, r.tau).proven else "")
+            for name, r in results.items()})
         # Agreement of the backends. Each meets the demand only to its tolerance, and
         # where A is nearly rank-deficient that moves the cost by more than 1e-6, so
         # objectives are compared at the demand as given: f(tau) + y^T (A tau - b), with

@@ -359,6 +359,9 @@ class CampaignReport:
     failed_reasons: Counter = field(default_factory=Counter)
     findings: list[Finding] = field(default_factory=list)
     seconds: float = 0.0
+    #: Exact allocators' SUBOPTIMAL answers that are optimal all the same (proven by
+    #: :func:`~allocation.testing.optimality.prove_optimal`): a certificate that missed.
+    suboptimal_but_optimal: int = 0
 
     def count(self, category: str) -> int:
         return self.categories[category]
@@ -382,8 +385,10 @@ class CampaignReport:
     def summary(self) -> str:
         statuses = ", ".join(f"{name} {count}" for name, count in sorted(self.statuses.items()))
         problems = ", ".join(f"{name} {count}" for name, count in sorted(self.categories.items()))
+        missed = f" ({self.suboptimal_but_optimal} SUBOPTIMAL proven optimal here)" \
+            if self.suboptimal_but_optimal else ""
         return (f"{self.allocator}: {self.examples} cases in {self.seconds:.1f} s; "
-                f"statuses: {statuses}; broken promises: {problems or 'none'}")
+                f"statuses: {statuses}{missed}; broken promises: {problems or 'none'}")
 
     def describe(self, limit: int = 10) -> str:
         lines = [self.summary()]
@@ -411,6 +416,9 @@ def _record(report: CampaignReport, seeded: SeededCase, result, violations, tags
         report.statuses[status] += 1
         if result.status is Status.FAILED and isinstance(result.info, dict):
             report.failed_reasons[str(result.info.get("error", "?"))[:80]] += 1
+        if result.status is Status.SUBOPTIMAL and tags.exact and not violations \
+                and prove_optimal(seeded.problem, result.tau).proven:
+            report.suboptimal_but_optimal += 1
         if result.success and isinstance(result.tau, np.ndarray) and \
                 result.tau.shape == (seeded.problem.n,) and np.all(np.isfinite(result.tau)) \
                 and _violation(seeded.problem, result.tau) > bound_tolerance(seeded.problem):
