@@ -24,7 +24,7 @@ from allocation.testing.conformance import (
     least_residual,
     result_violations,
 )
-from allocation.testing.families import ALL_FAMILIES
+from allocation.testing.families import ALL_FAMILIES, draw_case
 from allocation.testing.optimality import allowance, demand_tolerance, prove_optimal
 from allocation.testing.strategies import Drawn, family_cases
 
@@ -139,3 +139,17 @@ def test_campaign_meets_the_targets(name):
             f"{report.failed} FAILED: {dict(report.failed_reasons)}\n{detail}"
     else:
         assert report.success_outside_bounds() == 0, detail
+
+
+# Found by the property test above (hypothesis, exploring): every exact allocator answered
+# SUBOPTIMAL ("no solution of this solver could be proven optimal") with a tau that is
+# optimal (duality gap <= 0 here, Clarabel reference within 1e-11); A has rank 11 of 12.
+CERTIFICATE_MISSES = [("mixed", 73614)]
+
+
+@pytest.mark.parametrize(("family", "seed"), CERTIFICATE_MISSES)
+def test_some_exact_allocator_certifies_these_optima(family, seed):
+    p = draw_case(family, np.random.default_rng(seed)).problem
+    results = {name: make_allocator(name).allocate(p) for name in EXACT}
+    assert any(r.status is Status.OPTIMAL for r in results.values()), {
+        name: (r.status.name, prove_optimal(p, r.tau).proven) for name, r in results.items()}
