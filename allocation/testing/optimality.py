@@ -20,14 +20,15 @@ Lower bound (the proof)
     ``sum_i phi_i(tau_i) - phi_i(t_i) + y^T (b - A tau)`` with ``phi_i(t) = c_i t^2 +
     a_i t`` and ``t_i`` its minimiser over the box. ``tau`` is proven within
     ``allowance`` of the optimum when that gap is at most ``allowance``. The
-    multipliers tried: a fit of the KKT conditions at ``tau`` (stationarity
-    ``2 c tau + A^T y + z = 0`` with the bound multipliers ``z`` sign-constrained on the
-    bounds ``tau`` touches, by bounded least squares, :func:`scipy.optimize.lsq_linear`),
-    at several activity tolerances, also projected so that the slopes of free
-    zero-cost actuators vanish; then the same at a reference optimum solved
-    independently (Clarabel through :mod:`qpsolvers` directly, on the scaled problem),
-    with the reference's own multipliers; then a few semismooth Newton steps of the
-    dual from the best of those.
+    multipliers tried, until one proves it: ``y = 0``; fits of the KKT conditions at
+    ``tau`` (stationarity ``2 c tau + A^T y + z = 0`` with the bound multipliers ``z``
+    sign-constrained on the bounds ``tau`` touches, the slopes of zero-cost actuators
+    inside their bounds exactly zero, by bounded least squares,
+    :func:`scipy.optimize.lsq_linear`), unweighted and weighted by ``1 / (2 sqrt c)``
+    (which makes the squared residual the gap's own terms), at several activity
+    tolerances; each also projected on zero free slopes; then the same at a reference
+    optimum solved independently (below) and that solver's own multipliers; then a
+    few semismooth Newton steps of the dual from the best of those.
 
 Upper bound (the disproof)
     The reference optimum (the best of :data:`REFERENCE_BACKENDS` through
