@@ -141,13 +141,19 @@ def test_campaign_meets_the_targets(name):
         assert report.success_outside_bounds() == 0, detail
 
 
-# Found by the property test above (hypothesis, exploring): every exact allocator answered
-# SUBOPTIMAL ("no solution of this solver could be proven optimal") with a tau that is
-# optimal (duality gap <= 0 here, Clarabel reference within 1e-11); A has rank 11 of 12.
-CERTIFICATE_MISSES = [("mixed", 73614)]
+# Feasible problems on which no exact allocator certifies an optimum:
+# * mixed 73614 (found by the property test above, exploring): every exact allocator
+#   answered SUBOPTIMAL ("no solution of this solver could be proven optimal") with a tau
+#   that is optimal (duality gap <= 0 here, Clarabel reference within 1e-11); A has
+#   rank 11 of 12;
+# * one_sided_bounds 1009878 (the slow campaign, seed 1): every exact allocator but
+#   qp:proxqp answered SUBOPTIMAL at 1.5994 (qp:proxqp at 0.0578) where the optimum is
+#   0.034917 (tau with zero-cost efforts of -4.4e4, -2.2e4, -3.1e3, residual 4e-11): the
+#   tie-break cost on those efforts outweighs the real costs.
+NO_CERTIFIED_OPTIMUM = [("mixed", 73614), ("one_sided_bounds", 1009878)]
 
 
-@pytest.mark.parametrize(("family", "seed"), CERTIFICATE_MISSES)
+@pytest.mark.parametrize(("family", "seed"), NO_CERTIFIED_OPTIMUM)
 def test_some_exact_allocator_certifies_these_optima(family, seed):
     p = draw_case(family, np.random.default_rng(seed)).problem
     results = {name: make_allocator(name).allocate(p) for name in EXACT}
