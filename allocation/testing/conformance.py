@@ -362,6 +362,10 @@ class CampaignReport:
     #: Exact allocators' SUBOPTIMAL answers that are optimal all the same (proven by
     #: :func:`~allocation.testing.optimality.prove_optimal`): a certificate that missed.
     suboptimal_but_optimal: int = 0
+    #: ... and those above the optimum by more than the allowance (a feasible reference
+    #: is cheaper), with the largest relative excess among them.
+    suboptimal_above_optimum: int = 0
+    largest_excess: float = 0.0
 
     def count(self, category: str) -> int:
         return self.categories[category]
@@ -385,8 +389,11 @@ class CampaignReport:
     def summary(self) -> str:
         statuses = ", ".join(f"{name} {count}" for name, count in sorted(self.statuses.items()))
         problems = ", ".join(f"{name} {count}" for name, count in sorted(self.categories.items()))
-        missed = f" ({self.suboptimal_but_optimal} SUBOPTIMAL proven optimal here)" \
-            if self.suboptimal_but_optimal else ""
+        missed = ""
+        if self.suboptimal_but_optimal or self.suboptimal_above_optimum:
+            missed = (f" (SUBOPTIMAL: {self.suboptimal_but_optimal} proven optimal here, "
+                      f"{self.suboptimal_above_optimum} above the optimum, by up to "
+                      f"{self.largest_excess:.3g} relative)")
         return (f"{self.allocator}: {self.examples} cases in {self.seconds:.1f} s; "
                 f"statuses: {statuses}{missed}; broken promises: {problems or 'none'}")
 
@@ -416,9 +423,14 @@ def _record(report: CampaignReport, seeded: SeededCase, result, violations, tags
         report.statuses[status] += 1
         if result.status is Status.FAILED and isinstance(result.info, dict):
             report.failed_reasons[str(result.info.get("error", "?"))[:80]] += 1
-        if result.status is Status.SUBOPTIMAL and tags.exact and not violations \
-                and prove_optimal(seeded.problem, result.tau).proven:
-            report.suboptimal_but_optimal += 1
+        if result.status is Status.SUBOPTIMAL and tags.exact and not violations:
+            verdict = prove_optimal(seeded.problem, result.tau)
+            if verdict.proven:
+                report.suboptimal_but_optimal += 1
+            elif verdict.disproven:
+                report.suboptimal_above_optimum += 1
+                excess = (verdict.objective - verdict.reference) / max(verdict.reference, 1e-300)
+                report.largest_excess = max(report.largest_excess, excess)
         if result.success and isinstance(result.tau, np.ndarray) and \
                 result.tau.shape == (seeded.problem.n,) and np.all(np.isfinite(result.tau)) \
                 and _violation(seeded.problem, result.tau) > bound_tolerance(seeded.problem):
