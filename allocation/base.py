@@ -109,6 +109,15 @@ def within_bounds(problem: AllocationProblem, violation: float) -> bool:
     return violation == 0.0 or violation <= BOUND_TOL * problem.bound_scale
 
 
+def norms(A: np.ndarray, axis: int = 0) -> np.ndarray:
+    """2-norms of the columns (``axis=0``) or rows (``axis=1``) of ``A``, without
+    overflow for entries near the float limit (scaled by the largest entry first)."""
+    top = np.abs(A).max(axis=axis, initial=0.0)
+    safe = np.where(top > 0, top, 1.0)
+    scaled = A / (safe if axis == 0 else safe[:, None])
+    return top * np.sqrt(np.einsum("ij,ij->j" if axis == 0 else "ij,ij->i", scaled, scaled))
+
+
 def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
     """Stage one of the two-stage fallback: ``argmin ||A tau - b||_2`` over the bounds.
 
@@ -116,24 +125,38 @@ def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
     point of their box nearest 0; the rest goes to :func:`scipy.optimize.lsq_linear`
     (BVLS, an exact active-set method for small dense problems) with unit-norm columns
     (an exact change of variables that keeps BVLS's tolerances meaningful when column
-    scales differ by many decades). Finite for any valid problem; inside the bounds.
+    scales differ by many decades), then one refinement: the least-squares solve on the
+    components BVLS left strictly inside their bounds, by SVD, kept when it stays
+    inside and lowers the residual (BVLS's normal-equation steps lose accuracy on
+    ill-conditioned ``A``). Finite for any valid problem; inside the bounds.
     """
     lower, upper = problem.lower, problem.upper
-    if not problem.has_bounds:
-        return np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
     A = problem.A
-    norms = np.sqrt(np.einsum("ij,ij->j", A, A))
+    column = norms(A)
     tau = np.clip(np.zeros(problem.n), lower, upper)
-    free = ~problem.fixed & (norms > 0)
+    free = ~problem.fixed & (column > 0)
     tau[problem.fixed] = lower[problem.fixed]
     if not free.any():
         return tau
     demand = problem.b - A[:, ~free] @ tau[~free]
-    scale = norms[free]
-    result = lsq_linear(A[:, free] / scale, demand,
-                        bounds=(lower[free] * scale, upper[free] * scale), method="bvls",
-                        tol=1e-14, lsq_solver="exact")
-    tau[free] = np.clip(result.x / scale, lower[free], upper[free])
+    scale = column[free]
+    columns = A[:, free] / scale
+    if not problem.has_bounds:
+        tau[free] = np.linalg.lstsq(columns, demand, rcond=None)[0] / scale
+        return tau
+    low, high = lower[free] * scale, upper[free] * scale
+    result = lsq_linear(columns, demand, bounds=(low, high), method="bvls", tol=1e-14,
+                        lsq_solver="exact", max_iter=50 * int(free.sum()))
+    x = np.clip(result.x, low, high)
+    inside = (x > low) & (x < high)
+    if inside.any():
+        refined = x.copy()
+        rest = demand - columns[:, ~inside] @ x[~inside]
+        refined[inside] = np.linalg.lstsq(columns[:, inside], rest, rcond=None)[0]
+        if np.all((refined >= low) & (refined <= high)) and \
+                np.linalg.norm(columns @ refined - demand) < np.linalg.norm(columns @ x - demand):
+            x = refined
+    tau[free] = np.clip(x / scale, lower[free], upper[free])
     return tau
 
 

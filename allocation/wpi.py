@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-from .base import Allocator, AllocatorTags, Outcome, demand_met
+from .base import Allocator, AllocatorTags, Outcome, demand_met, norms
 from .problem import ActuatorSet, AllocationProblem
 from .result import Status
 
@@ -244,10 +244,18 @@ def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info:
             return Outcome(tau, Status.SUBOPTIMAL, info, residual)
     except np.linalg.LinAlgError:
         pass
-    tau = restore_dead(problem, weighted_pseudoinverse_lstsq(live.A, live.b, weights))
+    # The fallbacks on unit-norm columns (tau = x / |A_i|, weights w / |A_i|^2: the same
+    # rule exactly), so that column scales many decades apart do not pass for rank loss.
+    scale = norms(live.A)
+    scale[scale == 0] = 1.0
+    # Only ratios of weights matter: relative to the largest column, so that squares of
+    # extreme column norms do not overflow.
+    A_unit, w_unit = live.A / scale, weights / (scale / scale.max()) ** 2
+    tau = restore_dead(problem, weighted_pseudoinverse_lstsq(A_unit, live.b, w_unit) / scale)
     residual = problem.residual(tau)
     if not demand_met(problem, residual):
-        other = restore_dead(problem, weighted_pseudoinverse_nullspace(live.A, live.b, weights))
+        other = restore_dead(
+            problem, weighted_pseudoinverse_nullspace(A_unit, live.b, w_unit) / scale)
         other_residual = problem.residual(other)
         if other_residual < residual:
             tau, residual = other, other_residual

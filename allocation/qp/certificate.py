@@ -15,11 +15,13 @@ meets the demand and keeps the bounds the gap ``f(tau) - g(y)`` bounds
     f(tau) - g(y) = sum_i (tau_i - t_i) (c_i (tau_i + t_i) + a_i)  +  y^T (b - A tau)
 
 with every term of the sum >= 0. A result is certified when the gap is at most
-``GAP_TOL * f(tau) + FLOOR * max(c) * max(tau^2)``, which proves it within that of the
+``GAP_TOL * f(tau) + FLOOR * scale`` (:func:`gap_allowance`: ``scale`` at most
+``max(c) * max(tau^2)``), which proves it within that of the
 true optimum of the problem as given (costs, bounds, demand: no tie-break). A
 zero-cost actuator with no bound on the side ``a_i`` pushes towards makes ``g = -inf``
-unless ``a_i = 0``; a slope below round-off (``1e-12`` of ``|A|^T |y|`` plus the
-largest ``|2 c_j tau_j|``) is taken as 0 and charged ``|a_i tau_i|``.
+unless ``a_i = 0``; a slope below round-off (``1e-12`` of ``sum_p |A_pi|`` times the
+multipliers' scale, ``max(max |y|, max |2 c tau| / max |A|)``) is taken as 0 and
+charged ``|a_i tau_i|``.
 
 ``y`` comes from the solver (DAQP's multipliers, on the fast path) or is fitted here
 from ``tau`` alone (:func:`fitted_multipliers`: least squares of stationarity on the
@@ -33,9 +35,12 @@ import numpy as np
 from numba import njit
 from scipy.optimize import lsq_linear
 
+from ..base import norms
+
 #: Relative duality gap that certifies a result (the promise is 1e-6: a margin of 10).
 GAP_TOL = 1e-7
-#: Absolute floor of the gap, in units of ``max(c) * max(tau^2)`` (the promise is 1e-12).
+#: Absolute floor of the gap, in units of the objective's natural scale (the promise is
+#: 1e-12 of ``max(c) * max(tau^2)``; :func:`gap_allowance`).
 FLOOR = 1e-13
 _SLOPE_ROUNDOFF = 1e-12
 
@@ -46,15 +51,27 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
     """``f(tau) - g(y)`` (module docs); ``inf`` when ``y`` proves nothing."""
     m, n = A.shape
     gap = 0.0
-    gradient = 0.0  # max |2 c_i tau_i|: a slope far below it is round-off
+    # The scale of a multiplier: max |y|, or the gradient over the largest entry of A
+    # when y is itself round-off (a slope is round-off only far below its column times
+    # that, whatever the column's norm).
+    gradient = 0.0
+    entry = 0.0
+    y_size = 0.0
     for i in range(n):
         gradient = max(gradient, abs(2.0 * cost[i] * tau[i]))
+    for p in range(m):
+        y_size = max(y_size, abs(y[p]))
+        for i in range(n):
+            entry = max(entry, abs(A[p, i]))
+    if entry > 0.0:
+        y_size = max(y_size, gradient / entry)
     for i in range(n):
         a = 0.0
         size = 0.0
         for p in range(m):
             a += A[p, i] * y[p]
-            size += abs(A[p, i] * y[p])
+            size += abs(A[p, i])
+        size *= y_size
         c = cost[i]
         if c > 0.0:
             t = min(max(-a / (2.0 * c), lower[i]), upper[i])
@@ -65,7 +82,7 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
         else:
             t = tau[i]
         if t == -np.inf or t == np.inf:
-            if abs(a) <= _SLOPE_ROUNDOFF * (size + gradient):
+            if abs(a) <= _SLOPE_ROUNDOFF * size:
                 gap += abs(a * tau[i])
                 continue
             return np.inf
@@ -81,17 +98,44 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
 
 
 @njit(cache=True, error_model="numpy")
-def gap_allowance(cost: np.ndarray, tau: np.ndarray) -> tuple[float, float]:
-    """(``GAP_TOL * f(tau) + FLOOR * max(c) * max(tau^2)``, ``f(tau)``)."""
+def gap_allowance(A: np.ndarray, b: np.ndarray, cost: np.ndarray,
+                  tau: np.ndarray) -> tuple[float, float]:
+    """(``GAP_TOL * f(tau) + FLOOR * scale``, ``f(tau)``): the gap that certifies ``tau``.
+
+    ``scale`` is the objective's natural scale: the smaller of ``max(c) * max(tau^2)``
+    and ``min_j c_j (D / |A_j|)^2`` over the costed actuators with a non-zero column,
+    ``D`` the larger of ``max |b|`` and the largest demand a costed actuator produces
+    (``|A_i| |tau_i|``, ``|A_j|`` the column's 2-norm): the cost of producing the demand
+    with the cheapest actuator. The second keeps the floor meaningful when zero-cost
+    actuators carry huge, cancelling efforts (``max(tau^2)`` then says nothing about
+    what the costed actuators must do).
+    """
+    m, n = A.shape
     objective = 0.0
     top_cost = 0.0
     top_square = 0.0
-    for i in range(tau.shape[0]):
+    demand = 0.0
+    for p in range(m):
+        demand = max(demand, abs(b[p]))
+    for i in range(n):
         square = tau[i] * tau[i]
         objective += cost[i] * square
         top_cost = max(top_cost, cost[i])
         top_square = max(top_square, square)
-    return GAP_TOL * objective + FLOOR * top_cost * top_square, objective
+        if cost[i] > 0.0:
+            norm = 0.0
+            for p in range(m):
+                norm += A[p, i] * A[p, i]
+            demand = max(demand, np.sqrt(norm) * abs(tau[i]))
+    scale = top_cost * top_square
+    for j in range(n):
+        if cost[j] > 0.0:
+            norm = 0.0
+            for p in range(m):
+                norm += A[p, j] * A[p, j]
+            if norm > 0.0:
+                scale = min(scale, cost[j] * demand * demand / norm)
+    return GAP_TOL * objective + FLOOR * scale, objective
 
 
 @njit(cache=True, error_model="numpy")
@@ -135,7 +179,7 @@ def gap_certifies(A, b, cost, tau, y, lower, upper) -> bool:
     """Whether ``y`` certifies ``tau`` (which must meet the demand and keep the bounds)."""
     if y is None:
         return False
-    allowance, _ = gap_allowance(cost, tau)
+    allowance, _ = gap_allowance(A, b, cost, tau)
     return bool(duality_gap(A, b, cost, tau, np.asarray(y, dtype=float), lower, upper)
                 <= allowance)
 
@@ -185,23 +229,26 @@ def fitted_multipliers(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: 
     free = _free(tau, lower, upper, active_tol)
     with np.errstate(invalid="ignore"):
         at_upper = ~free & (np.abs(tau - upper) <= np.abs(tau - lower))
-    norms = np.sqrt(np.einsum("ij,ij->i", A, A))
-    rows = norms > 0
+    row_norms = norms(A, axis=1)
+    rows = row_norms > 0
     y = np.zeros(m)
     if not rows.any():
         return y
     bound = np.flatnonzero(~free)
-    scaled = (A[rows] / norms[rows, None]).T                     # (n, r)
+    scaled = (A[rows] / row_norms[rows, None]).T                 # (n, r)
     system = np.hstack([scaled, np.eye(n)[:, bound]])            # unknowns [y_r, z_bound]
+    fixed = (lower == upper)[bound]  # a dead actuator's multiplier has either sign
+    pushes_down = at_upper[bound] & ~fixed   # z >= 0
+    pushes_up = ~at_upper[bound] & ~fixed    # z <= 0
     low = np.concatenate([np.full(scaled.shape[1], -np.inf),
-                          np.where(at_upper[bound], 0.0, -np.inf)])
-    high = np.concatenate([np.full(scaled.shape[1], np.inf),
-                           np.where(at_upper[bound], np.inf, 0.0)])
+                          np.where(pushes_down, 0.0, -np.inf)])
+    high = np.concatenate([np.full(scaled.shape[1], np.inf), np.where(pushes_up, 0.0, np.inf)])
     gradient = -2.0 * cost * tau
     column_norms = np.maximum(np.sqrt(np.einsum("ij,ij->j", system, system)), 1e-300)
     solution = lsq_linear(system / column_norms, gradient, bounds=(low * column_norms,
-                          high * column_norms), method="bvls", tol=1e-14, lsq_solver="exact")
-    y[rows] = solution.x[:scaled.shape[1]] / column_norms[:scaled.shape[1]] / norms[rows]
+                          high * column_norms), method="bvls", tol=1e-14, lsq_solver="exact",
+                          max_iter=50 * system.shape[1])
+    y[rows] = solution.x[:scaled.shape[1]] / column_norms[:scaled.shape[1]] / row_norms[rows]
     return y
 
 

@@ -29,6 +29,12 @@ Scaled reformulation (when the direct solve is not certified)
     dropped), the cost to a largest entry of 1; dependent rows are reduced to an
     equivalent full-row-rank set (:func:`row_reduced`).
 
+Proximal refinement
+    When the tie-break itself keeps the result from the optimum (zero-cost efforts that
+    must be large: weak columns, cancelling actuators), proximal-point rounds re-solve
+    in the zero-cost efforts' offsets from the last round, so that the pull shrinks
+    every round (:func:`proximal_refinement`).
+
 Active-set polish
     An approximate optimum (an interior-point result, or one a backend flagged as
     inaccurate) is polished by fixing the bounds it touches and solving the remaining
@@ -49,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..base import Outcome, bounded_least_squares, demand_met, within_bounds
+from ..base import Outcome, bounded_least_squares, demand_met, norms, within_bounds
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import TIE_BREAK_WEIGHT
@@ -244,18 +250,19 @@ class Scaled:
     row_scale: np.ndarray         # row r of problem.A = row_scale * (rows of A_kept D)
     multiplier_scale: float       # y = multiplier_scale * y_scaled / row_scale
     unreachable: bool = False
+    zero_cost: np.ndarray | None = None   # kept actuators of zero true cost
 
     @classmethod
     def of(cls, problem: AllocationProblem) -> Scaled:
         A, lower, upper, cost = problem.A, problem.lower, problem.upper, problem.cost
-        norms = np.sqrt(np.einsum("ij,ij->j", A, A))
-        kept = ~problem.fixed & (norms > 0)
+        column_norms = norms(A)
+        kept = ~problem.fixed & (column_norms > 0)
         base = np.where(problem.fixed, lower, np.clip(0.0, lower, upper))
         base[kept] = 0.0
         demand = problem.b - A @ base
-        column = 1.0 / norms[kept]
+        column = 1.0 / column_norms[kept]
         D = A[:, kept] * column
-        row_norms = np.sqrt(np.einsum("ij,ij->i", D, D))
+        row_norms = norms(D, axis=1)
         rows = row_norms > 0
         empty = np.zeros(0)
         if np.any(np.abs(demand[~rows]) > 0) and not demand_met(
@@ -277,7 +284,7 @@ class Scaled:
         scaled = AllocationProblem(A_s, b_s, h, lower[kept] / tau_scale,
                                    upper[kept] / tau_scale)
         return cls(scaled, kept, tau_scale, base, rows, row_norms[rows],
-                   top / beta if positive.any() else 0.0)
+                   top / beta if positive.any() else 0.0, zero_cost=~positive)
 
     def tau(self, x: np.ndarray | None) -> np.ndarray | None:
         """The original problem's ``tau`` of the scaled solution ``x`` (None stays None)."""
@@ -336,7 +343,49 @@ def solve_scaled(problem: AllocationProblem, solve: FeasibleSolve,
             return outcome, None
         if feasible is None and is_feasible(problem, scaled.tau(polished)):
             feasible = scaled.tau(polished)
+    if feasible is not None and scaled.zero_cost.any():
+        outcome, better = proximal_refinement(problem, scaled, solve,
+                                              feasible[scaled.kept] / scaled.tau_scale, info)
+        if outcome is not None:
+            return outcome, None
+        if better is not None and problem.objective(better) < problem.objective(feasible):
+            feasible = better
     return None, feasible
+
+
+def proximal_refinement(problem: AllocationProblem, scaled: Scaled, solve: FeasibleSolve,
+                        x: np.ndarray, info: dict, rounds: int = 40):
+    """Undo the tie-break's pull on the zero-cost actuators (module docs): proximal
+    point iterations on the scaled problem (an OPTIMAL outcome or None, the last
+    feasible ``tau`` or None).
+
+    The tie-break ``eps x_i^2`` keeps zero-cost efforts near 0; when the optimum needs
+    them large (a weak actuator, or cancelling ones) that costs more than the cheapest
+    real effort and the result is not optimal. Round ``k`` solves the same problem in
+    the zero-cost efforts' offsets from round ``k - 1`` (``x_i = x_i^(k-1) + delta_i``,
+    tie-break on ``delta``: an allocation problem again, bounds and demand shifted),
+    so the pull shrinks every round; certified as soon as it is optimal.
+    """
+    target = scaled.problem
+    zero = scaled.zero_cost
+    last = None
+    for k in range(1, rounds + 1):
+        shift = np.where(zero, x, 0.0)
+        shifted = target.actuators.problem(target.A, target.b - target.A @ shift,
+                                           target.lower - shift, target.upper - shift)
+        delta, _ = _solve_reduced(shifted, solve, None)
+        if delta is None:
+            return None, last
+        x = np.clip(shift + delta, target.lower, target.upper)
+        tau = scaled.tau(x)
+        if not is_feasible(problem, tau):
+            return None, last
+        last = tau
+        if k % 4 == 0 or k == rounds:  # the certificate costs more than a round
+            outcome = optimal(problem, tau, info | {"proximal_rounds": k})
+            if outcome is not None:
+                return outcome, None
+    return None, last
 
 
 def solve_exact(problem: AllocationProblem, solve: FeasibleSolve,

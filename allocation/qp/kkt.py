@@ -37,7 +37,7 @@ def clip_certify_measure(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np
             return np.inf, 0.0, np.inf, False
         worst = max(worst, abs(row))
         scale = max(scale, size, terms)
-    allowance, objective = gap_allowance(cost, tau)
+    allowance, objective = gap_allowance(A, b, cost, tau)
     if objective == 0.0 and allowance == 0.0:
         # Every cost zero, or every costed effort exactly zero: f = 0 <= f*.
         return worst, scale, objective, True
