@@ -121,21 +121,28 @@ def _residual(problem: AllocationProblem, tau: np.ndarray) -> float:
 
 
 def least_residual(problem: AllocationProblem, bounded: bool = True) -> np.ndarray:
-    """An independent ``argmin ||A tau - b||_2`` (over the bounds when ``bounded``).
+    """An independent ``argmin ||A tau - b||_2`` (over the bounds when ``bounded``; dead
+    actuators, ``lower == upper``, held at their value either way: a failed actuator
+    is not a limit a bound-blind method may ignore).
 
-    In unit-column units (an exact change of variables), dead actuators held at their
-    value: the best of :func:`scipy.optimize.lsq_linear` by BVLS and by TRF and of the
-    least-squares QP ``min ||A x - b||^2`` over the box solved by Clarabel through
+    In unit-column units (an exact change of variables): the best of
+    :func:`scipy.optimize.lsq_linear` by BVLS and by TRF and of the least-squares QP
+    ``min ||A x - b||^2`` over the box solved by Clarabel through
     :mod:`qpsolvers` (BVLS alone has stopped at residuals of 2e-6 on reachable
     demands with near-dependent rows). Unbounded: ``numpy.linalg.lstsq``.
     """
     A, b = problem.A, problem.b
     norms = np.sqrt(np.einsum("ij,ij->j", A, A))
-    if not bounded or not (np.isfinite(problem.lower).any() or np.isfinite(problem.upper).any()):
-        scale = np.where(norms > 0, norms, 1.0)
-        return np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
     lower, upper = problem.lower, problem.upper
     dead = lower == upper
+    if not bounded or not (np.isfinite(lower).any() or np.isfinite(upper).any()):
+        tau = np.where(dead, lower, 0.0)
+        live = ~dead
+        if live.any():
+            scale = np.where(norms[live] > 0, norms[live], 1.0)
+            rest = b - A[:, dead] @ tau[dead]
+            tau[live] = np.linalg.lstsq(A[:, live] / scale, rest, rcond=None)[0] / scale
+        return tau
     tau = np.clip(np.zeros(problem.n), lower, upper)
     tau[dead] = lower[dead]
     free = ~dead & (norms > 0)
@@ -212,8 +219,8 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
     * INFEASIBLE: if ``respects_bounds``, only on a case unreachable by construction,
       with ``tau`` inside the bounds and the least residual ``||A tau - b||_2`` within
       the bounds (against :func:`least_residual`, relative ``1e-6`` plus the demand
-      tolerance); otherwise only when no ``tau`` at all meets the demand, with the
-      least unbounded residual. Besides, an allocator that respects bounds must not
+      tolerance); otherwise only when no ``tau`` with the dead actuators held meets
+      the demand, with the least such residual. Besides, an allocator that respects bounds must not
       return INFEASIBLE when :func:`least_residual` meets the demand;
     * FAILED: ``info["error"]`` says why; ``tau`` inside the bounds.
     """
