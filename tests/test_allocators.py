@@ -525,3 +525,15 @@ def test_dead_actuators_on_reachable_demand_are_optimal(exact_allocators):
         result = allocator.allocate(problem)
         assert result.status is Status.OPTIMAL, (name, result.info)
         assert result.objective == pytest.approx(best, rel=1e-6), name
+
+
+def test_column_scaled_problems_raise_no_programming_error():
+    # Before the restructure `qp` reported `TypeError: 'NoneType' object is not
+    # subscriptable` as FAILED on about 4 % of these (the workspace's failure path lost
+    # DAQP's multipliers); strict mode (conftest) now re-raises any such bug.
+    from allocation.testing.families import cases
+    qp = make_allocator("qp")
+    statuses = [qp.allocate(case.problem).status
+                for case in cases(200, seed=3, families=["column_scales"])]
+    assert Status.FAILED not in statuses
+    assert statuses.count(Status.OPTIMAL) >= 195
