@@ -239,6 +239,10 @@ FOUND = [
     ("column_scales", 1004097),
     # The bound-blind rules called a demand in the range of A unreachable.
     ("column_scales", 1000613),
+    # qp claimed OPTIMAL at 0.2342947 (daqp.solve after row reduction, 24 proximal
+    # rounds), 80 % above the optimum 0.1301818 that every other exact allocator
+    # certifies (A of rank 2 of 3 rows; zero-cost efforts of -187 and -220).
+    ("mixed", 1001572),
 ]
 
 
