@@ -316,6 +316,17 @@ class TaguchiAllocator(Allocator):
         last = self._last.get(n)
         return None if last is None else last[0].copy()
 
+    def _start(self, problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
+        """Weights and widths a determination on ``problem`` starts from (``reset``)."""
+        plan = self._plan(problem.n)
+        w0, d0 = self.start_weights(problem), plan.start_d
+        last = self._last.get(problem.n)
+        if self.reset is not True and last is not None:
+            w0 = last[0]
+            if self.reset is False:
+                d0 = last[1]
+        return w0, d0
+
     def determine(self, problem: AllocationProblem,
                   counted: np.ndarray | None = None) -> Trace:
         """Run one determination on ``problem`` without applying it or keeping state.
@@ -329,12 +340,7 @@ class TaguchiAllocator(Allocator):
             As :meth:`prepare`, when the options do not fit ``problem.n``.
         """
         plan = self._plan(problem.n)
-        w0, d0 = self.start_weights(problem), plan.start_d
-        last = self._last.get(problem.n)
-        if self.reset is not True and last is not None:
-            w0 = last[0]
-            if self.reset is False:
-                d0 = last[1]
+        w0, d0 = self._start(problem)
         limit_aware = self.objective == "limit_aware"
         live = dead_held(problem)  # dead actuators held at their value, out of the search
         return plan.search.determine(live.A, live.b, w0, d0, self.iterations,
@@ -361,9 +367,10 @@ class TaguchiAllocator(Allocator):
             tau = restore_dead(problem, weighted_pseudoinverse(live.A, live.b, weights))
         except (np.linalg.LinAlgError, FloatingPointError) as exc:
             # A (nearly) rank-deficient A, an arm singularity, or efforts that overflow:
-            # the experiments cannot be compared, so apply the last weights by the
-            # least-squares rule instead of failing.
-            outcome = self._solve_reusing(problem, warm_start)
+            # the experiments cannot be compared, so apply the weights this
+            # determination would have started from (not the previous problem's: the
+            # answer must not depend on what came before) by the least-squares rule.
+            outcome = self._apply(problem, *self._start(problem), "start")
             outcome.info["error"] = f"search skipped: {type(exc).__name__}: {exc}"
             return outcome
         y = self._y(problem, counted, tau)
@@ -392,13 +399,19 @@ class TaguchiAllocator(Allocator):
             weights, d = self.start_weights(problem), plan.start_d
         else:
             weights, d = last
+        return self._apply(problem, weights, d, "reused")
+
+    def _apply(self, problem: AllocationProblem, weights: np.ndarray, d: np.ndarray,
+               applied: str) -> Outcome:
+        """The pseudoinverse of ``weights`` without a search, with a zero-round trace."""
+        plan = self._plan(problem.n)
         outcome = pseudoinverse_outcome(problem, weights, {})
         tau = outcome.tau
         info = {"solver": self.name, "iterations": 0, "weights": weights[None, :],
                 "d": d[None, :], "best_y": np.empty(0),
                 "types": np.empty((0, problem.n), dtype="<U1"),
                 "sn": np.empty((0, problem.n, 3)), "applied_weights": weights,
-                "applied": "reused", "y": self._y(problem, self._counted_vector(problem), tau),
+                "applied": applied, "y": self._y(problem, self._counted_vector(problem), tau),
                 "deadline_hit": False, "array": plan.search.array_name,
                 "objective": self.objective}
         return outcome._replace(info=info)

@@ -38,7 +38,15 @@ COUNT = len(ALL_FAMILIES)
 
 @pytest.mark.parametrize("name", available_allocators())
 def test_registered_allocator_conforms(name):
-    check_allocator(lambda: make_allocator(name), count=COUNT)
+    # Repeatable to round-off: qp's daqp.Model keeps its factorisation between calls
+    # (the same problem twice: up to 2.4e-10 of the largest entry seen).
+    check_allocator(lambda: make_allocator(name), count=COUNT, repeat_rtol=1e-9)
+
+
+def test_allocators_without_a_workspace_repeat_bit_for_bit():
+    for name in ("wpi", "taguchi", "qp:clarabel"):
+        check_allocator(lambda name=name: make_allocator(name), count=COUNT,
+                        skip=["statuses", "warm_starts", "reallocate", "shape_changes"])
 
 
 # -- the suite catches what it must ---------------------------------------------------------

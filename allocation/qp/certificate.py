@@ -48,7 +48,8 @@ _SLOPE_ROUNDOFF = 1e-12
 @njit(cache=True, error_model="numpy")
 def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
                 y: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    """``f(tau) - g(y)`` (module docs); ``inf`` when ``y`` proves nothing."""
+    """``f(tau) - g(y)`` (module docs) plus a bound on its own round-off; ``inf`` when
+    ``y`` proves nothing."""
     m, n = A.shape
     gap = 0.0
     # The scale of a multiplier: max |y|, or the gradient over the largest entry of A
@@ -65,12 +66,18 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
             entry = max(entry, abs(A[p, i]))
     if entry > 0.0:
         y_size = max(y_size, gradient / entry)
+    # What the arithmetic below can get wrong, bounded term by term, is added to the gap:
+    # with huge multipliers (a dependent row's direction) its own round-off could
+    # otherwise pass for a small, even negative, gap.
+    roundoff = 0.0
     for i in range(n):
         a = 0.0
         size = 0.0
+        magnitude = 0.0
         for p in range(m):
             a += A[p, i] * y[p]
             size += abs(A[p, i])
+            magnitude += abs(A[p, i] * y[p])
         size *= y_size
         c = cost[i]
         if c > 0.0:
@@ -87,11 +94,17 @@ def duality_gap(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
                 continue
             return np.inf
         gap += (tau[i] - t) * (c * (tau[i] + t) + a)
+        roundoff += (magnitude + abs(a)) * (abs(tau[i]) + abs(t)) \
+            + c * (tau[i] * tau[i] + t * t)
     for p in range(m):
         row = b[p]
+        terms = abs(b[p])
         for i in range(n):
             row -= A[p, i] * tau[i]
+            terms += abs(A[p, i] * tau[i])
         gap += y[p] * row
+        roundoff += abs(y[p]) * terms
+    gap += 4.0 * (n + m + 2) * 2.220446049250313e-16 * roundoff
     if gap != gap:
         return np.inf
     return gap

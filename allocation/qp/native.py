@@ -58,9 +58,13 @@ class FastQP(Allocator):
     One ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface DAQP
     recommends for real-time use: set up once, then per call only ``A`` and the bounds
     are updated (and ``H`` when the cost changes), with no heap allocation in DAQP.
-    Each solve starts cold: warm-started from the previous call's active set, DAQP 0.11
-    has returned non-optimal points flagged optimal (see ``tests``), so ``warm_start``
-    is ignored too. If the workspace solve fails, a fresh ``daqp.solve`` and then
+    Each update passes a fresh (empty) working set, but the workspace still keeps state
+    between calls (the iteration counts of one problem solved twice differ; its ``tau``
+    agrees to round-off only, up to 2.4e-10 of the largest entry seen), so results are
+    repeatable to round-off, not bit for bit. A warm start from the previous call's
+    active set has returned a non-optimal point flagged optimal (see ``tests``): no
+    result is taken on DAQP's word, the duality-gap certificate decides, and
+    ``warm_start`` is ignored. If the workspace solve fails, a fresh ``daqp.solve`` and then
     :func:`~allocation.qp.formulation.recover` follow; if DAQP still fails on a
     reachable demand (it has been seen to report a degenerate feasible problem
     infeasible), ``qp:clarabel`` (interior point, with the active-set polish) solves
@@ -162,7 +166,7 @@ class _Workspace:
             self.cost, self.cost_bytes = cost, cost.tobytes()
             self.arrays = (H, A, upper, lower, sense)
         else:
-            # A fresh sense array: cold start. Warm-started from the previous active set,
+            # A fresh sense array: an empty working set. Warm-started from the previous one,
             # DAQP 0.11 has returned non-optimal points with exit flag 1 (a bound of the
             # previous problem active where the new one has none).
             sense = self.arrays[4].copy()

@@ -735,7 +735,7 @@ CHECKS = ("interface", "bad_input", "statuses", "warm_starts", "reallocate", "sh
 def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 0,
                     families: Sequence[str] | None = None,
                     max_failed_share: float = MAX_FAILED_SHARE,
-                    skip: Sequence[str] = ()) -> ConformanceReport:
+                    skip: Sequence[str] = (), repeat_rtol: float = 0.0) -> ConformanceReport:
     """Run every conformance check on the allocator ``make()`` makes (a fresh one per
     check) over ``count`` cases of ``families`` (default all, cycled), seeded by
     ``seed``. Raises one AssertionError naming every failed check and its cases.
@@ -753,6 +753,9 @@ def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 
     max_failed_share : float
         FAILED results allowed, as a share of ``count`` (rounded down).
     skip : names of :data:`CHECKS` not to run.
+    repeat_rtol : float
+        :func:`check_repeatable`'s tolerance (0: bit for bit). A solver that keeps a
+        workspace between calls (``qp``'s ``daqp.Model``) repeats to round-off only.
     """
     unknown = set(skip) - set(CHECKS)
     if unknown:
@@ -780,7 +783,7 @@ def check_allocator(make: Callable[[], object], *, count: int = 26, seed: int = 
             elif check == "shape_changes":
                 check_shape_changes(make, cases)
             elif check == "repeatable":
-                check_repeatable(make, subset)
+                check_repeatable(make, subset, rtol=repeat_rtol)
         except AssertionError as exc:
             errors.append(f"check_{check} failed:\n{exc}")
     if errors:
