@@ -26,12 +26,15 @@ from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
-    if np.iscomplexobj(value):
-        raise ValueError(f"{name} must be real, got complex values")
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array: {exc}") from None
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        array = value.copy()  # the per-step case: no conversion to check
+    else:
+        if np.iscomplexobj(value):
+            raise ValueError(f"{name} must be real, got complex values")
+        try:
+            array = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name} must be a numeric array: {exc}") from None
     if array.ndim != ndim:
         raise ValueError(f"{name} must be {ndim}-dimensional, got shape {array.shape}")
     array.setflags(write=False)
