@@ -37,8 +37,9 @@ from scipy.optimize import lsq_linear
 
 from ..base import norms
 
-#: Relative duality gap that certifies a result (the promise is 1e-6: a margin of 10).
-GAP_TOL = 1e-7
+#: Relative duality gap that certifies a result (the promise is 1e-6: a margin of 2, with
+#: the round-off of the gap itself added to it).
+GAP_TOL = 5e-7
 #: Absolute floor of the gap, in units of the objective's natural scale (the promise is
 #: 1e-12 of ``max(c) * max(tau^2)``; :func:`gap_allowance`).
 FLOOR = 1e-13
