@@ -40,6 +40,14 @@ class SolverFailure(RuntimeError):  # noqa: N818 (a status, not an error to the 
 #: Exceptions that are solver or numerical failures, never re-raised by strict mode.
 #: CasADi reports IPOPT's failures as RuntimeError.
 NUMERICAL_ERRORS = (np.linalg.LinAlgError, ArithmeticError, RuntimeError, MemoryError)
+#: Subclasses of those that are programming errors all the same (numpy never raises
+#: ZeroDivisionError; NotImplementedError and RecursionError are bugs).
+_BUGS = (NotImplementedError, RecursionError, ZeroDivisionError)
+
+
+def is_numerical_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` is a solver or numerical failure (not a bug: see strict mode)."""
+    return isinstance(exc, NUMERICAL_ERRORS) and not isinstance(exc, _BUGS)
 
 _strict: bool | None = None
 
@@ -85,7 +93,11 @@ class Outcome(NamedTuple):
     """What ``_solve`` returns: the efforts, a status, solver details and, when the
     solver already computed them, ``problem.residual(tau)``,
     ``problem.bound_violation(tau)``, ``problem.objective(tau)`` and
-    ``problem.demand_tolerance(tau)`` (saves recomputing them on the hot path)."""
+    ``problem.demand_tolerance(tau)`` (saves recomputing them on the hot path).
+
+    ``proven``: the solver itself proved an OPTIMAL claim (a duality gap) or an
+    INFEASIBLE one (the bounded least squares); otherwise :meth:`Allocator.allocate`
+    checks the claim (a certificate, a bounded least squares)."""
 
     tau: np.ndarray
     status: Status
@@ -94,6 +106,7 @@ class Outcome(NamedTuple):
     bound_violation: float | None = None
     objective: float | None = None
     demand_tolerance: float | None = None
+    proven: bool = False
 
 
 def demand_met(problem: AllocationProblem, residual: float,
@@ -273,7 +286,7 @@ class Allocator(ABC):
             if not math.isfinite(residual):
                 raise FloatingPointError(f"{self.name} returned a non-finite tau")
         except Exception as exc:  # reported as a status, by contract
-            if strict_mode() and not isinstance(exc, NUMERICAL_ERRORS):
+            if strict_mode() and not is_numerical_failure(exc):
                 raise
             outcome = failed(problem, {"solver": self.name},
                              f"{type(exc).__name__}: {exc}")
@@ -299,11 +312,41 @@ class Allocator(ABC):
                 info = outcome.info
             elif violation != 0.0 and not within_bounds(problem, violation):
                 status = Status.BOUNDS_VIOLATED
+            elif status is Status.OPTIMAL and not outcome.proven:
+                from .qp.certificate import certifies  # allocation.qp imports this module
+
+                if not certifies(problem, np.clip(tau, problem.lower, problem.upper)):
+                    status = Status.SUBOPTIMAL
+                    info["uncertified"] = f"{self.name} claimed optimal; no certificate found"
+        elif status is Status.INFEASIBLE and not outcome.proven:
+            outcome, status = self._checked_infeasible(problem, outcome)
+            tau, info = outcome.tau, outcome.info
+            if status is Status.FAILED:
+                residual = problem.residual(tau)
+                violation = problem.bound_violation(tau)
         objective = outcome.objective
         if objective is None:
             objective = problem.objective(tau)
         return Allocation(tau, status, objective, residual, violation,
                           perf_counter() - start, info)
+
+    def _checked_infeasible(self, problem: AllocationProblem,
+                            outcome: Outcome) -> tuple[Outcome, Status]:
+        """An unproven INFEASIBLE claim against the bounded least squares: FAILED (with
+        that point, which meets the demand) when the demand is reachable; for a
+        bound-respecting allocator also when ``tau`` is not of least residual."""
+        least = bounded_least_squares(problem)
+        least_residual = problem.residual(least)
+        if demand_met(problem, least_residual, least):
+            error = f"{self.name} claimed infeasible; the demand is reachable"
+        elif self.tags.respects_bounds and np.linalg.norm(problem.A @ outcome.tau - problem.b) \
+                > np.linalg.norm(problem.A @ least - problem.b) * (1 + 1e-6) \
+                + problem.demand_tolerance(least):
+            error = f"{self.name} claimed infeasible without the least residual"
+        else:
+            return outcome, Status.INFEASIBLE
+        outcome.info.update(error=error, fallback="bounded least squares")
+        return Outcome(least, Status.FAILED, outcome.info), Status.FAILED
 
     def _validate(self, problem: AllocationProblem) -> None:  # noqa: B027 (optional hook)
         """Raise ValueError if this allocator's configuration does not fit ``problem``

@@ -160,7 +160,8 @@ class NlpAllocator(Allocator):
             # The thruster-level NLP is not the QP the duality certificate is written
             # for: OPTIMAL is IPOPT's KKT point (tol 1e-12) that meets the demand and
             # the bounds, a local optimum of the nonlinear model (documented).
-            outcome = Outcome(tau, Status.OPTIMAL, info) if is_feasible(problem, tau) else None
+            outcome = (Outcome(tau, Status.OPTIMAL, info, proven=True) if is_feasible(problem, tau)
+                       else None)
         if outcome is not None:
             return self._done(outcome)
         if self.actuator_model is None:
@@ -174,10 +175,10 @@ class NlpAllocator(Allocator):
         tau_2, info_2 = solve(reachable)
         if is_feasible(reachable, tau_2):
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
-            return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2))
+            return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2, proven=True))
         info_1.update(stage="two-stage", stage_two="failed, least residual kept",
                       commands=commands_1, least_residual=problem.residual(tau_1))
-        return self._done(Outcome(tau_1, Status.INFEASIBLE, info_1))
+        return self._done(Outcome(tau_1, Status.INFEASIBLE, info_1, proven=True))
 
     def _built_for(self, problem: AllocationProblem) -> _Built:
         key = (problem.m, problem.n)

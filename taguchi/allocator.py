@@ -159,8 +159,10 @@ class TaguchiAllocator(Allocator):
     ``weights`` (k + 1, n) and ``d`` (k + 1, n) (row 0 the start, row r after r
     updates), ``best_y`` (k,), ``types`` (k, n) of "L"/"S"/"M", ``sn`` (k, n, 3) the
     sensitivities in dB (levels I, O, D), ``applied_weights`` (n,), ``applied``
-    ("final" or "best"), ``y`` (of the applied ``tau``), ``deadline_hit``, ``array``,
-    ``objective``. :meth:`reallocate` gives the same keys for zero rounds. Status:
+    ("final" or "best"; "start" when the search was skipped or :meth:`reallocate` meets a
+    size never determined, "reused" when it reuses a determination), ``y`` (of the
+    applied ``tau``), ``deadline_hit``, ``array``, ``objective``. :meth:`reallocate`
+    gives the same keys for zero rounds. Status:
     SUBOPTIMAL when the demand is met within the bounds (optimality is not proven);
     BOUNDS_VIOLATED when the demand is met but ``tau`` leaves the bounds (the paper's
     search does not see them; assigned by the base class, never a success); INFEASIBLE
@@ -397,8 +399,8 @@ class TaguchiAllocator(Allocator):
         last = self._last.get(problem.n)
         if last is None:  # never determined on this size: its start
             weights, d = self.start_weights(problem), plan.start_d
-        else:
-            weights, d = last
+            return self._apply(problem, weights, d, "start")
+        weights, d = last
         return self._apply(problem, weights, d, "reused")
 
     def _apply(self, problem: AllocationProblem, weights: np.ndarray, d: np.ndarray,

@@ -53,7 +53,11 @@ def test_allocators_without_a_workspace_repeat_bit_for_bit():
 
 
 class _Wrapping(Allocator):
-    """An allocator answering with another's result, then changed by ``alter``."""
+    """An allocator answering with another's result, then changed by ``alter``.
+
+    The liars below say they proved their claims (``Outcome.proven``), so that the base
+    class leaves them to the suite; :func:`test_the_base_class_checks_unproven_claims`
+    shows what it does with the same lies unproven."""
 
     name = "test:wrapping"
     tags = AllocatorTags(exact=True)
@@ -81,14 +85,14 @@ class _ClaimsOptimalOfFeasiblePoint(_Wrapping):
             direction[free] = np.linalg.svd(problem.A[:, free])[2][-1]
             room = np.minimum(tau - problem.lower, problem.upper - tau)[free].min()
             tau = tau + 0.5 * room * direction
-        return Outcome(tau, result.status, dict(result.info))
+        return Outcome(tau, result.status, dict(result.info), proven=True)
 
 
 class _InfeasibleAlways(_Wrapping):
     """Claims INFEASIBLE with the bounded least squares on every problem."""
 
     def alter(self, problem, result):
-        return Outcome(bounded_least_squares(problem), Status.INFEASIBLE, {})
+        return Outcome(bounded_least_squares(problem), Status.INFEASIBLE, {}, proven=True)
 
 
 class _ClippedLeastSquaresInfeasible(_Wrapping):
@@ -100,7 +104,7 @@ class _ClippedLeastSquaresInfeasible(_Wrapping):
             return Outcome(result.tau, result.status, dict(result.info))
         tau = np.clip(np.linalg.lstsq(problem.A, problem.b, rcond=None)[0],
                       problem.lower, problem.upper)
-        return Outcome(tau, Status.INFEASIBLE, {})
+        return Outcome(tau, Status.INFEASIBLE, {}, proven=True)
 
 
 class _FailsSilently(_Wrapping):
@@ -139,7 +143,7 @@ class _StaleReuse(_Wrapping):
         last = getattr(self, "last", None)
         if last is None:
             return self._solve(problem, warm_start)
-        return Outcome(last, Status.OPTIMAL, {})
+        return Outcome(last, Status.OPTIMAL, {}, proven=True)
 
 
 class _DuckTyped:
@@ -264,3 +268,28 @@ def test_cases_found_by_the_campaigns(family, seed):
                                                    allocator.tags)
         findings += [f"{name}: [{v.category}] {v.message}" for v in violations]
     assert not findings, f"{family} seed {seed}:\n" + "\n".join(findings)
+
+
+def test_the_base_class_checks_unproven_claims():
+    # The same lies without a claim of proof: allocate itself corrects the status.
+    p = AllocationProblem([[1.0, 1.0]], [2.0], [1.0, 1.0], [-5.0, -5.0], [5.0, 5.0])
+
+    class Liar(Allocator):
+        name = "test:liar"
+
+        def __init__(self, tau, status):
+            self.tau, self.status = np.asarray(tau, dtype=float), status
+
+        def _solve(self, problem, warm_start):
+            return Outcome(self.tau.copy(), self.status, {})
+
+    above = Liar([-3.0, 5.0], Status.OPTIMAL).allocate(p)        # f = 34, optimum 2
+    assert above.status is Status.SUBOPTIMAL and "uncertified" in above.info
+    assert Liar([1.0, 1.0], Status.OPTIMAL).allocate(p).status is Status.OPTIMAL
+    reachable = Liar([9.0, -7.0], Status.INFEASIBLE).allocate(p)  # reachable demand
+    assert reachable.status is Status.FAILED and "reachable" in reachable.info["error"]
+    assert reachable.residual < 1e-12 and reachable.bound_violation == 0.0
+    far = AllocationProblem([[1.0, 1.0]], [20.0], [1.0, 1.0], [-5.0, -5.0], [5.0, 5.0])
+    short = Liar([0.0, 0.0], Status.INFEASIBLE).allocate(far)      # not the least residual
+    assert short.status is Status.FAILED and "least residual" in short.info["error"]
+    assert Liar([5.0, 5.0], Status.INFEASIBLE).allocate(far).status is Status.INFEASIBLE

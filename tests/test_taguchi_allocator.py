@@ -69,7 +69,7 @@ def test_reallocate_before_any_search_is_the_start(problems):
     taguchi, fixed = taguchi_allocator(), fixed_allocator()
     result = taguchi.reallocate(problems[0])
     np.testing.assert_allclose(result.tau, fixed.allocate(problems[0]).tau, rtol=1e-12)
-    assert result.info["iterations"] == 0 and result.info["applied"] == "reused"
+    assert result.info["iterations"] == 0 and result.info["applied"] == "start"
     assert taguchi.last_weights is None
     # The defaults: the problem's tie-break cost, the default wpi.
     generic = TaguchiAllocator().reallocate(problems[0])
@@ -371,7 +371,7 @@ def test_reallocate_on_a_size_never_determined_uses_its_start_weights(problems):
     other = _problem_of_size(7, seed=5)
     assert generic.last_weights_for(7) is None
     result = generic.reallocate(other)
-    assert result.info["iterations"] == 0 and result.info["applied"] == "reused"
+    assert result.info["iterations"] == 0 and result.info["applied"] == "start"
     np.testing.assert_array_equal(result.info["applied_weights"], other.actuators.tie_break_cost)
     np.testing.assert_allclose(result.tau, make_allocator("wpi").allocate(other).tau,
                                rtol=1e-12)

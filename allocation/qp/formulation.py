@@ -106,7 +106,7 @@ def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict,
         tau = np.clip(tau, problem.lower, problem.upper)
     if not is_feasible(problem, tau) or not certifies(problem, tau, y):
         return None
-    return Outcome(tau, Status.OPTIMAL, info)
+    return Outcome(tau, Status.OPTIMAL, info, proven=True)
 
 
 def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float = 1e-6,
@@ -251,6 +251,7 @@ class Scaled:
     multiplier_scale: float       # y = multiplier_scale * y_scaled / row_scale
     unreachable: bool = False
     zero_cost: np.ndarray | None = None   # kept actuators of zero true cost
+    unscalable: bool = False              # scales beyond the float range
 
     @classmethod
     def of(cls, problem: AllocationProblem) -> Scaled:
@@ -281,6 +282,9 @@ class Scaled:
         h = h / top
         floor = TIE_BREAK_WEIGHT * (float(h[positive].min()) if positive.any() else 1.0)
         h = np.where(positive, h, floor) if positive.any() else np.ones_like(h)
+        if not (np.isfinite(h).all() and np.isfinite(tau_scale).all() and h.min() > 0):
+            # Scales beyond the float range (columns 1e400 apart): no reformulation.
+            return cls(None, kept, empty, base, rows, empty, 1.0, False, None, True)
         scaled = AllocationProblem(A_s, b_s, h, lower[kept] / tau_scale,
                                    upper[kept] / tau_scale)
         return cls(scaled, kept, tau_scale, base, rows, row_norms[rows],
@@ -322,7 +326,7 @@ def solve_scaled(problem: AllocationProblem, solve: FeasibleSolve,
     uncertified ``tau`` or None). ``start`` is a ``tau`` of the original problem."""
     scaled = Scaled.of(problem)
     info: dict = {"path": "scaled"}
-    if scaled.unreachable:
+    if scaled.unreachable or scaled.unscalable:
         return None, None
     if scaled.problem is None:  # nothing left to choose: the removed actuators decide
         tau = scaled.tau(np.zeros(0))
@@ -426,7 +430,7 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
         outcome.info.update(direct=info, restarted="from bounded least squares")
         return outcome
     scaled = Scaled.of(problem)
-    if scaled.problem is not None:
+    if scaled.problem is not None and not scaled.unscalable:
         x = primal_active_set(scaled.problem, least_squares[scaled.kept] / scaled.tau_scale)
         outcome = optimal(problem, scaled.tau(x),
                           info | {"active_set": "primal, from bounded least squares"})
@@ -457,10 +461,10 @@ def two_stage(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
         tau = candidate if outcome is None else outcome.tau
     if outcome is not None:
         info["stage_two"] = "solved, certified"
-        return Outcome(outcome.tau, Status.INFEASIBLE, info)
+        return Outcome(outcome.tau, Status.INFEASIBLE, info, proven=True)
     if is_feasible(reachable, tau) and reachable.objective(tau) <= \
             reachable.objective(least_squares):
         info["stage_two"] = "solved, not certified"
-        return Outcome(tau, Status.INFEASIBLE, info)
+        return Outcome(tau, Status.INFEASIBLE, info, proven=True)
     info["stage_two"] = "failed, bounded least squares kept"
-    return Outcome(least_squares, Status.INFEASIBLE, info)
+    return Outcome(least_squares, Status.INFEASIBLE, info, proven=True)

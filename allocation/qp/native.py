@@ -105,7 +105,7 @@ class FastQP(Allocator):
             if residual <= tolerance:
                 if proven or certifies(problem, tau, y):
                     return Outcome(tau, Status.OPTIMAL, info, residual, 0.0, objective,
-                                   tolerance)
+                                   tolerance, True)
             else:
                 tau = None
         outcome = recover(problem, self._daqp, info, tau)
