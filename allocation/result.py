@@ -14,11 +14,13 @@ class Status(enum.Enum):
 
     Every status is checked by :meth:`allocation.base.Allocator.allocate` against the
     result itself (the demand residual and the bound excess, to the tolerances of
-    ``data/defaults.toml``), whatever the solver said.
+    ``data/defaults.toml``; an OPTIMAL or INFEASIBLE claim the allocator did not prove
+    itself by the certificate and the bounded least squares), whatever the solver said.
 
     OPTIMAL
-        Meets ``A tau = b`` and the bounds, and optimality within 1e-6 (relative
-        objective gap) is proven here by a dual certificate. Send ``tau``.
+        Meets ``A tau = b`` and the bounds, and no ``tau`` that does is cheaper by more
+        than 1e-6 (relative objective gap, with a floor of 1e-13 of the objective's
+        natural scale): proven here by a duality-gap certificate. Send ``tau``.
     SUBOPTIMAL
         Meets ``A tau = b`` and the bounds; optimality is not proven (pseudoinverse
         methods within bounds, the Taguchi search, an exact solver whose result could
