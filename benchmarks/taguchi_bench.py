@@ -32,7 +32,7 @@ from taguchi import TaguchiAllocator
 
 from .options import add_problem_set_arguments
 from .problems import uvms_like_problems
-from .report import format_table, percentile
+from .report import STATUS_HEADERS, format_table, percentile, status_columns, status_counts
 from .solvers_bench import numpy_closed_form
 
 TINY = 1e-12
@@ -161,13 +161,15 @@ def run(args: argparse.Namespace) -> dict:
                 gap_bounded_p95=percentile(bounded, 95),
                 gap_bounded_max=float(np.max(bounded)) if bounded else float("nan"),
                 bounds_broken_share=float(np.mean(broken)),
-                failures=sum(result.status.value == "failed" for result in results[name]))
+                failures=sum(result.status.value == "failed" for result in results[name]),
+                status_counts=status_counts(result.status for result in results[name]))
         report["modes"][name] = entry
         rows.append([name, entry["time_median_us"], entry["time_p99_us"], entry["time_min_us"],
                      *(entry.get(key, float("nan")) for key in (
                          "gap_free_median", "gap_free_p95", "gap_free_max",
                          "gap_bounded_median", "gap_bounded_p95", "gap_bounded_max",
-                         "bounds_broken_share"))])
+                         "bounds_broken_share")),
+                     *status_columns(entry.get("status_counts"))])
     batched = report["modes"]["taguchi (paper)"]["time_median_us"]
     batched_min = report["modes"]["taguchi (paper)"]["time_min_us"]
     report["loop_over_batched"] = {
@@ -183,7 +185,8 @@ def run(args: argparse.Namespace) -> dict:
           f"within bounds, {args.repeat} timed determinations each; gaps (y - y*)/y* to the "
           "qp optimum of the same y without bounds ('free') and with them ('bounded')")
     print(format_table(["mode", "median us", "p99 us", "min us", "free med", "free p95", "free max",
-                        "bnd med", "bnd p95", "bnd max", "breaks bounds"], rows))
+                        "bnd med", "bnd p95", "bnd max", "breaks bounds", *STATUS_HEADERS],
+                       rows))
     for name, ratio in report["loop_over_batched"].items():
         print(f"{name} / batched determination: {ratio['median']:.2f}x median, "
               f"{ratio['min']:.2f}x min (same run; the loop times only its 216 calls, the "

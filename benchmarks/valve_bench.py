@@ -205,14 +205,15 @@ def print_valve(report: dict[str, Any]) -> None:
     if any(len(entry["runs"]) > 1 for entry in report["allocators"].values()):
         print("\nsweep, every scenario and seed")
         print(format_table(["allocator", "scenario", "seed", "max err deg", "final err deg",
-                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "failed"],
+                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N",
+                            *STATUS_HEADERS],
                            [[name, run["scenario"], run["seed"],
                              run["summary"]["max_valve_error_deg"],
                              run["summary"]["final_valve_error_deg"],
                              run["summary"]["max_abs_joint_tau"],
                              run["summary"]["joint_torque_sq_sum"],
                              run["summary"]["max_abs_thrust_N"],
-                             run["summary"]["failed_allocations"]]
+                             *status_columns(run["status_counts"])]
                             for name, entry in report["allocators"].items()
                             for run in entry["runs"]]))
 
