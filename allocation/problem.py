@@ -110,14 +110,16 @@ class ActuatorSet:
         Whether any bound is finite.
     fixed : ndarray of bool, shape (n,)
         Dead actuators, ``lower == upper``.
+    any_fixed : bool
+        Whether any actuator is dead.
     tie_break_cost : ndarray, shape (n,), read-only
         The strictly positive cost exact solvers minimise first: ``cost`` where it is
         positive, ``tie_break.relative_weight * max(cost)`` (1 if every cost is 0) where
         it is zero (:mod:`allocation.qp.formulation` says when a finer one is used).
     """
 
-    __slots__ = ("bound_scale", "cost", "cost_scale", "fixed", "has_bounds", "lower", "n",
-                 "names", "tie_break_cost", "upper")
+    __slots__ = ("any_fixed", "bound_scale", "cost", "cost_scale", "fixed", "has_bounds",
+                 "lower", "n", "names", "tie_break_cost", "upper")
 
     def __init__(self, cost, lower=None, upper=None, names: Sequence[str] | None = None) -> None:
         cost = _as_float_array(cost, "cost", 1)
@@ -144,6 +146,7 @@ class ActuatorSet:
         tie_break.setflags(write=False)
         for attribute, value in (("n", n), ("cost", cost), ("lower", lower), ("upper", upper),
                                  ("names", names), ("fixed", fixed),
+                                 ("any_fixed", bool(fixed.any())),
                                  ("cost_scale", top), ("tie_break_cost", tie_break),
                                  ("bound_scale", _bound_scale(lower, upper)),
                                  ("has_bounds", bool(np.isfinite(lower).any()
@@ -270,6 +273,13 @@ class AllocationProblem:
             object.__setattr__(self, "_has_bounds", bool(np.isfinite(self.lower).any()
                                                          or np.isfinite(self.upper).any()))
         return self._has_bounds
+
+    @property
+    def any_fixed(self) -> bool:
+        """Whether any actuator is held at one value this step."""
+        if self.lower is self.actuators.lower and self.upper is self.actuators.upper:
+            return self.actuators.any_fixed
+        return bool(self.fixed.any())
 
     @property
     def fixed(self) -> np.ndarray:

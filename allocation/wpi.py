@@ -205,9 +205,9 @@ def dead_held(problem: AllocationProblem) -> AllocationProblem:
     ``A`` zeroed and their effort moved into ``b``, so that the pseudoinverse rules
     (which would move them like any other) leave them at 0; :func:`restore_dead` puts
     their values back. ``problem`` itself when none is dead."""
-    fixed = problem.fixed
-    if not fixed.any():
+    if not problem.any_fixed:
         return problem
+    fixed = problem.fixed
     A = problem.A.copy()
     A[:, fixed] = 0.0
     return problem.updated(A, problem.b - problem.A[:, fixed] @ problem.lower[fixed])
@@ -215,8 +215,8 @@ def dead_held(problem: AllocationProblem) -> AllocationProblem:
 
 def restore_dead(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     """``tau`` (from :func:`dead_held`'s problem) with the dead actuators at their value."""
-    fixed = problem.fixed
-    if fixed.any():
+    if problem.any_fixed:
+        fixed = problem.fixed
         tau = tau.copy()
         tau[fixed] = problem.lower[fixed]
     return tau
@@ -236,12 +236,17 @@ def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info:
     the range of ``A``.
     """
     live = dead_held(problem)
+    # Relative to the demand only (the base class, given it, does not recompute it with
+    # the efforts' scale: one matrix product less per step).
+    tolerance = problem.demand_tolerance()
     try:
         if tau is None:
             tau = restore_dead(problem, weighted_pseudoinverse(live.A, live.b, weights))
         residual = problem.residual(tau)
-        if demand_met(problem, residual):
-            return Outcome(tau, Status.SUBOPTIMAL, info, residual)
+        if residual > tolerance:  # then with the efforts' scale (ill-conditioned A)
+            tolerance = problem.demand_tolerance(tau)
+        if residual <= tolerance:
+            return Outcome(tau, Status.SUBOPTIMAL, info, residual, demand_tolerance=tolerance)
     except np.linalg.LinAlgError:
         pass
     # The fallbacks on unit-norm columns (tau = x / |A_i|, weights w / |A_i|^2: the same
@@ -253,11 +258,11 @@ def pseudoinverse_outcome(problem: AllocationProblem, weights: np.ndarray, info:
     A_unit, w_unit = live.A / scale, weights / (scale / scale.max()) ** 2
     tau = restore_dead(problem, weighted_pseudoinverse_lstsq(A_unit, live.b, w_unit) / scale)
     residual = problem.residual(tau)
-    if not demand_met(problem, residual):
+    if not demand_met(problem, residual, tau):
         other = restore_dead(
             problem, weighted_pseudoinverse_nullspace(A_unit, live.b, w_unit) / scale)
         other_residual = problem.residual(other)
         if other_residual < residual:
             tau, residual = other, other_residual
-    status = Status.SUBOPTIMAL if demand_met(problem, residual) else Status.INFEASIBLE
+    status = Status.SUBOPTIMAL if demand_met(problem, residual, tau) else Status.INFEASIBLE
     return Outcome(tau, status, info, residual)
