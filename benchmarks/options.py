@@ -145,8 +145,9 @@ def scenario_overrides(name: str, extra: Sequence[tuple[str, Any]] = ()) -> dict
 
 
 def add_problem_set_arguments(parser: argparse.ArgumentParser, repeat: int, what: str) -> None:
-    """``--count``, ``--seed`` and ``--repeat`` of the benchmarks on the seeded
-    UVMS-shaped problems (``uvms-bench solvers`` and ``taguchi`` share the set)."""
+    """``--count``, ``--seed`` and ``--repeat`` of the benchmarks on seeded problem sets
+    (``uvms-bench solvers``, whose ``--problems`` picks the set, and ``taguchi``, on the
+    UVMS-shaped one)."""
     parser.add_argument("--count", type=positive_int, default=200,
                         help="problems (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
