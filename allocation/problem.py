@@ -21,6 +21,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
@@ -55,8 +56,7 @@ def _bound(value, name: str, n: int, default: float) -> np.ndarray:
 def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
     lower = _bound(lower, "lower", n, -np.inf)
     upper = _bound(upper, "upper", n, np.inf)
-    # max/min return NaN if there is one, and NaN fails every comparison.
-    if not (lower.max() < np.inf and upper.min() > -np.inf and (lower <= upper).all()):
+    if not _bounds_valid(lower, upper):
         for name, array in (("lower", lower), ("upper", upper)):
             if np.isnan(array).any():
                 raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
@@ -64,6 +64,16 @@ def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
         raise ValueError("lower may not be +inf and upper may not be -inf")
     return lower, upper
+
+
+@njit(cache=True)
+def _bounds_valid(lower: np.ndarray, upper: np.ndarray) -> bool:
+    """``lower <= upper`` everywhere, no NaN, no ``+inf`` lower nor ``-inf`` upper: one
+    pass (per-step bounds are checked every control step; NaN fails every comparison)."""
+    for i in range(lower.shape[0]):
+        if not (lower[i] <= upper[i] and lower[i] < np.inf and upper[i] > -np.inf):
+            return False
+    return True
 
 
 def _bound_scale(lower: np.ndarray, upper: np.ndarray) -> float:
