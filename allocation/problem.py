@@ -21,7 +21,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
 from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
@@ -56,7 +55,10 @@ def _bound(value, name: str, n: int, default: float) -> np.ndarray:
 def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
     lower = _bound(lower, "lower", n, -np.inf)
     upper = _bound(upper, "upper", n, np.inf)
-    if not _bounds_valid(lower, upper):
+    # One pass decides that all is well: upper - lower is NaN for a NaN bound and for
+    # lower = upper = +-inf (+inf lower or -inf upper), negative where lower > upper, and
+    # NaN fails the comparison. The search for *what* is wrong runs only after.
+    if not (upper - lower).min() >= 0.0:
         for name, array in (("lower", lower), ("upper", upper)):
             if np.isnan(array).any():
                 raise ValueError(f"{name} must not contain NaN (use +-inf for no bound)")
@@ -64,16 +66,6 @@ def _validated_bounds(lower, upper, n: int) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"lower must be <= upper, violated at {np.flatnonzero(lower > upper)}")
         raise ValueError("lower may not be +inf and upper may not be -inf")
     return lower, upper
-
-
-@njit(cache=True)
-def _bounds_valid(lower: np.ndarray, upper: np.ndarray) -> bool:
-    """``lower <= upper`` everywhere, no NaN, no ``+inf`` lower nor ``-inf`` upper: one
-    pass (per-step bounds are checked every control step; NaN fails every comparison)."""
-    for i in range(lower.shape[0]):
-        if not (lower[i] <= upper[i] and lower[i] < np.inf and upper[i] > -np.inf):
-            return False
-    return True
 
 
 def _bound_scale(lower: np.ndarray, upper: np.ndarray) -> float:
