@@ -23,10 +23,14 @@ unless ``a_i = 0``; a slope below round-off (``1e-12`` of ``sum_p |A_pi|`` times
 multipliers' scale, ``max(max |y|, max |2 c tau| / max |A|)``) is taken as 0 and
 charged ``|a_i tau_i|``.
 
+The gap as computed carries a bound on its own round-off (huge multipliers, along a
+dependent row's direction, would otherwise let round-off pass for a small gap).
+
 ``y`` comes from the solver (DAQP's multipliers, on the fast path) or is fitted here
-from ``tau`` alone (:func:`fitted_multipliers`: least squares of stationarity on the
-actuators strictly inside their bounds, with the true cost), which makes the
-certificate independent of the tie-break a solver used.
+from ``tau`` alone (:func:`free_fit`: least squares of stationarity on the actuators
+strictly inside their bounds; :func:`fitted_multipliers`: the same with the bound
+multipliers, sign-constrained), each also with :func:`without_free_slopes`, always with
+the true cost: the certificate does not depend on the tie-break a solver used.
 """
 
 from __future__ import annotations
