@@ -18,6 +18,7 @@ catch-all, so that a controller always gets a finite ``tau``.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from abc import ABC, abstractmethod
@@ -347,6 +348,32 @@ class Allocator(ABC):
             return outcome, Status.INFEASIBLE
         outcome.info.update(error=error, fallback="bounded least squares")
         return Outcome(least, Status.FAILED, outcome.info), Status.FAILED
+
+    def warm_up(self) -> None:
+        """Load or compile now what the first :meth:`allocate` would (compiled kernels,
+        solver libraries), so that a controller's first step is not late:
+        :func:`~allocation.registry.make_allocator` calls it. Two allocations of a small
+        problem with an active bound and a zero cost, one demand reachable and one not,
+        their results discarded and the allocator's state restored (and, for exact
+        allocators, every compiled kernel of the certificate loaded); a failure there is
+        left for the real calls to report."""
+        if self.tags.exact:
+            from .qp.certificate import compile_kernels  # allocation.qp imports this module
+
+            compile_kernels()  # the recovery paths' kernels too, not only the fast path's
+        problem = AllocationProblem([[1.0, 1.0, 0.5]], [1.5], [0.0, 1.0, 1.0],
+                                    [-1.0, -1.0, 0.0], [1.0, 0.25, 1.0])
+        # The allocator's state afterwards is what it was before (the previous commands
+        # of a rate limit, a search's last weights): only libraries and kernels stay.
+        state = {key: copy.copy(value) if isinstance(value, dict | list) else value
+                 for key, value in vars(self).items()}
+        for demand in (problem.b, [10.0]):  # reachable, then not (the recovery's libraries)
+            try:
+                self.allocate(problem.with_demand(demand))
+            except (ValueError, *NUMERICAL_ERRORS):
+                pass
+        vars(self).clear()
+        vars(self).update(state)
 
     def _validate(self, problem: AllocationProblem) -> None:  # noqa: B027 (optional hook)
         """Raise ValueError if this allocator's configuration does not fit ``problem``

@@ -52,7 +52,9 @@ def available_allocators() -> list[str]:
 
 
 def make_allocator(name: str, **options) -> Allocator:
-    """Make the allocator called ``name`` with its ``options``.
+    """Make the allocator called ``name`` with its ``options``, warmed up
+    (:meth:`~allocation.base.Allocator.warm_up`: compiled kernels and solver libraries
+    loaded now, not in the first control step).
 
     Raises
     ------
@@ -69,6 +71,10 @@ def make_allocator(name: str, **options) -> Allocator:
         raise ValueError(f"unknown allocator {name!r}; "
                          f"available: {', '.join(available_allocators())}")
     try:
-        return factory(**options)
+        allocator = factory(**options)
     except TypeError as exc:  # an unknown keyword: a bad option, as any other
         raise ValueError(f"bad option for allocator {name!r}: {exc}") from None
+    warm_up = getattr(allocator, "warm_up", None)
+    if callable(warm_up):
+        warm_up()  # the first allocate costs no more than the others
+    return allocator

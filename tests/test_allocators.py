@@ -537,3 +537,14 @@ def test_column_scaled_problems_raise_no_programming_error():
                 for case in cases(200, seed=3, families=["column_scales"])]
     assert Status.FAILED not in statuses
     assert statuses.count(Status.OPTIMAL) >= 195
+
+
+def test_make_allocator_warms_up_without_leaving_state():
+    # make_allocator runs two small allocations (kernels and libraries loaded now, not
+    # in a controller's first step) and restores the allocator's state afterwards.
+    taguchi = make_allocator("taguchi")
+    assert taguchi.last_weights is None and taguchi.last_weights_for(3) is None
+    nlp = make_allocator("nlp:ipopt", actuator_model=_Tilting(), dt=0.1)
+    np.testing.assert_array_equal(nlp.previous_commands, _Tilting().initial_commands())
+    qp = make_allocator("qp")
+    assert qp._rescue is None and not qp._workspaces

@@ -290,3 +290,12 @@ def certifies(problem, tau: np.ndarray, y: np.ndarray | None = None) -> bool:
                     lower, upper):
                 return True
     return False
+
+
+def compile_kernels() -> None:
+    """Load (or, on a fresh install, compile) every compiled function of the certificate
+    now, whichever path the first allocations take (:meth:`Allocator.warm_up`)."""
+    A, b, one = np.ones((1, 2)), np.ones(1), np.ones(2)
+    duality_gap(A, b, one, one, b, -one, one)
+    gap_allowance(A, b, one, one)
+    without_free_slopes(A, one, one, -one, one, b, 1e-9)
