@@ -16,6 +16,8 @@ bounded solves break a bound by more than 1e-3.
 
 from __future__ import annotations
 
+import os
+import sys
 import warnings
 
 import numpy as np
@@ -70,6 +72,20 @@ class QpsolversAllocator(Allocator):
         if tau is None:
             raise ValueError(f"{self.name}: with setting(s) {sorted(settings)} the backend "
                              "fails a two-variable test problem")
+
+    def warm_up(self) -> None:
+        """As :meth:`Allocator.warm_up`, with the process's standard output closed
+        meanwhile: HiGHS prints its banner from C on its first use, whatever ``verbose``
+        says, and that first use is now."""
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 1)
+                super().warm_up()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         return solve_exact(problem, self._solve_from, warm_start)
