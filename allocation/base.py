@@ -50,6 +50,7 @@ def is_numerical_failure(exc: BaseException) -> bool:
     """Whether ``exc`` is a solver or numerical failure (not a bug: see strict mode)."""
     return isinstance(exc, NUMERICAL_ERRORS) and not isinstance(exc, _BUGS)
 
+
 _strict: bool | None = None
 
 
@@ -309,7 +310,6 @@ class Allocator(ABC):
                 tau, status = outcome.tau, Status.FAILED
                 residual = problem.residual(tau)
                 violation = problem.bound_violation(tau)
-                outcome = outcome._replace(objective=None)
                 info = outcome.info
             elif violation != 0.0 and not within_bounds(problem, violation):
                 status = Status.BOUNDS_VIOLATED

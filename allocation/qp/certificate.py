@@ -133,6 +133,7 @@ def gap_allowance(A: np.ndarray, b: np.ndarray, cost: np.ndarray,
     top_cost = 0.0
     top_square = 0.0
     demand = 0.0
+    cheapest = np.inf  # min_j c_j / |A_j|^2 over the costed, non-zero columns
     for p in range(m):
         demand = max(demand, abs(b[p]))
     for i in range(n):
@@ -145,14 +146,9 @@ def gap_allowance(A: np.ndarray, b: np.ndarray, cost: np.ndarray,
             for p in range(m):
                 norm += A[p, i] * A[p, i]
             demand = max(demand, np.sqrt(norm) * abs(tau[i]))
-    scale = top_cost * top_square
-    for j in range(n):
-        if cost[j] > 0.0:
-            norm = 0.0
-            for p in range(m):
-                norm += A[p, j] * A[p, j]
             if norm > 0.0:
-                scale = min(scale, cost[j] * demand * demand / norm)
+                cheapest = min(cheapest, cost[i] / norm)
+    scale = min(top_cost * top_square, cheapest * demand * demand)
     return GAP_TOL * objective + FLOOR * scale, objective
 
 

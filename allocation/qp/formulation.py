@@ -110,10 +110,10 @@ def optimal(problem: AllocationProblem, tau: np.ndarray | None, info: dict,
 
 
 def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float = 1e-6,
-           rounds: int | None = None, cost: np.ndarray | None = None) -> np.ndarray | None:
+           rounds: int | None = None) -> np.ndarray | None:
     """The active-set polish of an approximate optimum ``tau`` (module docs), or None.
 
-    Minimises ``sum cost_i tau_i^2`` (default the tie-break cost, strictly positive).
+    Minimises ``sum c'_i tau_i^2`` (the tie-break cost, strictly positive).
     Bounds within ``active_tol * max(1, |bound|)`` of ``tau`` start as active; each
     round solves the equality-constrained QP on the free components, then fixes the
     free component that left its bounds the most or, if none did, frees the fixed one
@@ -127,7 +127,7 @@ def polish(problem: AllocationProblem, tau: np.ndarray | None, active_tol: float
         at_lower = tau <= lower + active_tol * np.maximum(1.0, np.abs(lower))
         at_upper = (tau >= upper - active_tol * np.maximum(1.0, np.abs(upper))) & ~at_lower
     at_lower |= problem.fixed
-    cost = tie_break_cost(problem) if cost is None else cost
+    cost = tie_break_cost(problem)
     for _ in range(2 * problem.n if rounds is None else rounds):
         fixed = at_lower | at_upper
         free = ~fixed
@@ -321,10 +321,12 @@ def _solve_reduced(problem: AllocationProblem, solve: FeasibleSolve,
 
 
 def solve_scaled(problem: AllocationProblem, solve: FeasibleSolve,
-                 start: np.ndarray | None = None) -> tuple[Outcome | None, np.ndarray | None]:
+                 start: np.ndarray | None = None, scaled: Scaled | None = None
+                 ) -> tuple[Outcome | None, np.ndarray | None]:
     """Solve the scaled reformulation: (an OPTIMAL outcome or None, the best feasible
-    uncertified ``tau`` or None). ``start`` is a ``tau`` of the original problem."""
-    scaled = Scaled.of(problem)
+    uncertified ``tau`` or None). ``start`` is a ``tau`` of the original problem;
+    ``scaled`` its :meth:`Scaled.of`, when the caller already has it."""
+    scaled = Scaled.of(problem) if scaled is None else scaled
     info: dict = {"path": "scaled"}
     if scaled.unreachable or scaled.unscalable:
         return None, None
@@ -416,7 +418,8 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
     """Steps 2-3 of :func:`solve_exact`, after a direct solve that was not certified
     (``feasible``: its result when it met the demand and bounds)."""
     info.pop("y", None)
-    outcome, candidate = solve_scaled(problem, solve)
+    scaled = Scaled.of(problem)  # one reformulation for every attempt below
+    outcome, candidate = solve_scaled(problem, solve, scaled=scaled)
     if outcome is not None:
         outcome.info.update(direct=info)
         return outcome
@@ -425,11 +428,10 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
     least_residual = problem.residual(least_squares)
     if not demand_met(problem, least_residual, least_squares):
         return two_stage(problem, solve, info, least_squares, least_residual)
-    outcome, candidate = solve_scaled(problem, solve, least_squares)
+    outcome, candidate = solve_scaled(problem, solve, least_squares, scaled)
     if outcome is not None:
         outcome.info.update(direct=info, restarted="from bounded least squares")
         return outcome
-    scaled = Scaled.of(problem)
     if scaled.problem is not None and not scaled.unscalable:
         x = primal_active_set(scaled.problem, least_squares[scaled.kept] / scaled.tau_scale)
         outcome = optimal(problem, scaled.tau(x),
@@ -437,10 +439,7 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
         if outcome is not None:
             return outcome
     feasible = feasible if feasible is not None else candidate
-    if feasible is None:
-        feasible = least_squares
-        info["fallback"] = "bounded least squares"
-    if problem.objective(least_squares) < problem.objective(feasible):
+    if feasible is None or problem.objective(least_squares) < problem.objective(feasible):
         feasible = least_squares
         info["fallback"] = "bounded least squares"
     info["uncertified"] = "no solution of this solver could be proven optimal"
