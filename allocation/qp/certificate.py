@@ -266,6 +266,18 @@ def fitted_multipliers(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: 
     return y
 
 
+def _unique_point_certifies(problem, tau: np.ndarray) -> bool:
+    """With ``rank A = n`` the demand has one solution ``tau0 = tau - delta``, and
+    ``|delta| <= |A tau - b| / sigma_min``; then ``f(tau) - f* <= 2 |c tau| |delta|``
+    whatever the multipliers (which an ill-conditioned square ``A`` leaves inaccurate)."""
+    singular = np.linalg.svd(problem.A, compute_uv=False)
+    if singular[-1] <= singular[0] * problem.n * np.finfo(float).eps:
+        return False
+    delta = np.linalg.norm(problem.A @ tau - problem.b) / singular[-1]
+    allowance, _ = gap_allowance(problem.A, problem.b, problem.cost, tau)
+    return bool(2.0 * np.linalg.norm(problem.cost * tau) * delta <= allowance)
+
+
 def certifies(problem, tau: np.ndarray, y: np.ndarray | None = None) -> bool:
     """Whether ``tau`` is proven optimal: by ``y`` when given, else (or then) by
     :func:`free_fit` and :func:`fitted_multipliers`; each as it is, then with
@@ -275,6 +287,8 @@ def certifies(problem, tau: np.ndarray, y: np.ndarray | None = None) -> bool:
     A, b, cost, lower, upper = problem.A, problem.b, problem.cost, problem.lower, problem.upper
     if problem.actuators.cost_scale == 0.0:
         return True  # every cost zero: every feasible point is optimal (f = f* = 0)
+    if problem.m >= problem.n and _unique_point_certifies(problem, tau):
+        return True
     candidates = [] if y is None else [np.asarray(y, dtype=float)]
     for k in range(2):
         if k == 1:

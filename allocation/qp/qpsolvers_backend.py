@@ -32,6 +32,18 @@ from .formulation import is_feasible, polish, solve_exact, tie_break_cost
 from .native import solve_daqp
 
 
+def _short_of_bounds(problem: AllocationProblem, tau: np.ndarray,
+                     tol: float = 1e-6) -> bool:
+    """Whether some component of ``tau`` sits near a bound without being on it (within
+    ``tol * max(1, |bound|)``): an interior-point stop, not an active-set point."""
+    with np.errstate(invalid="ignore"):  # infinite bounds give NaN margins: never near
+        gap_lower = tau - problem.lower
+        gap_upper = problem.upper - tau
+        near = ((gap_lower > 0) & (gap_lower <= tol * np.maximum(1.0, np.abs(problem.lower)))
+                ) | ((gap_upper > 0) & (gap_upper <= tol * np.maximum(1.0, np.abs(problem.upper))))
+    return bool(near.any())
+
+
 def qpsolvers_backends() -> list[str]:
     """The qpsolvers backends installed here, sorted."""
     return sorted(qpsolvers.available_solvers)
@@ -121,13 +133,18 @@ class QpsolversAllocator(Allocator):
             info.update(details, workaround="native daqp call (qpsolvers equality bounds)")
         elif not solution.found:
             tau = None
-        if tau is not None and not (is_feasible(problem, tau)
-                                    and certifies(problem, tau, y)):
-            # Interior-point and first-order backends stop near the optimum (PIQP has
-            # left stationarity errors of 2e-4 at eps 1e-10) and HiGHS flags solutions
-            # whose rows are off by 1e-4: the active-set polish makes either exact.
-            tau, y = polish(problem, tau), None
-            info["polished"] = tau is not None
+        if tau is not None and (_short_of_bounds(problem, tau) or not (
+                is_feasible(problem, tau) and certifies(problem, tau, y))):
+            # Interior-point and first-order backends stop near the optimum, short of
+            # the bounds they make active (PIQP has left stationarity errors of 2e-4 at
+            # eps 1e-10, a point 1e-9 from optimal but no KKT point), and HiGHS flags
+            # solutions whose rows are off by 1e-4: the active-set polish makes either
+            # exact. A polish that fails keeps a certified result.
+            polished = polish(problem, tau)
+            if polished is not None or not (is_feasible(problem, tau)
+                                            and certifies(problem, tau, y)):
+                tau, y = polished, None
+            info["polished"] = polished is not None
         if y is not None:
             info["y"] = y
         return tau, info
