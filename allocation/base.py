@@ -5,7 +5,9 @@ An allocator is an object with a ``name``, capability ``tags`` and
 Subclasses implement ``_solve``; :meth:`Allocator.allocate` validates the call, times
 it, turns a solver failure or a non-finite answer into status FAILED with the
 documented fallback, checks the claimed status against the result (a success that
-misses the demand is FAILED, one that breaks a bound is BOUNDS_VIOLATED), and fills in
+misses the demand is FAILED, one that breaks a bound is BOUNDS_VIOLATED; a SATURATED
+answer that meets the demand is SUBOPTIMAL, one that breaks a bound and misses the
+demand is FAILED), and fills in
 the objective, residual and bound violation, so no allocator can hand a controller NaN
 or an untrue success.
 
@@ -319,6 +321,20 @@ class Allocator(ABC):
                 if not certifies(problem, np.clip(tau, problem.lower, problem.upper)):
                     status = Status.SUBOPTIMAL
                     info["uncertified"] = f"{self.name} claimed optimal; no certificate found"
+        elif status is Status.SATURATED:
+            # A saturating method does not know whether it met the demand: the result says.
+            tolerance = outcome.demand_tolerance
+            if tolerance is None:
+                tolerance = problem.demand_tolerance(tau)
+            inside = violation == 0.0 or within_bounds(problem, violation)
+            if residual <= tolerance:
+                status = Status.SUBOPTIMAL if inside else Status.BOUNDS_VIOLATED
+            elif not inside:
+                outcome = failed(problem, info, f"{self.name} claimed saturated with bound "
+                                 f"violation {violation:.3g}")
+                tau, status, info = outcome.tau, Status.FAILED, outcome.info
+                residual = problem.residual(tau)
+                violation = problem.bound_violation(tau)
         elif status is Status.INFEASIBLE and not outcome.proven:
             outcome, status = self._checked_infeasible(problem, outcome)
             tau, info = outcome.tau, outcome.info
@@ -329,7 +345,7 @@ class Allocator(ABC):
         if objective is None:
             objective = problem.objective(tau)
         return Allocation(tau, status, objective, residual, violation,
-                          perf_counter() - start, info)
+                          perf_counter() - start, info, problem)
 
     def _checked_infeasible(self, problem: AllocationProblem,
                             outcome: Outcome) -> tuple[Outcome, Status]:

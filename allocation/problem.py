@@ -158,10 +158,14 @@ class ActuatorSet:
     def __setattr__(self, name, value):
         raise AttributeError(f"ActuatorSet is read-only (tried to set {name!r})")
 
-    def problem(self, A, b, lower=None, upper=None) -> AllocationProblem:
+    def problem(self, A, b, lower=None, upper=None, *,
+                demand_policy: str = "least_residual",
+                demand_weights=None) -> AllocationProblem:
         """The allocation problem of one step: these actuators, ``A`` ``(m, n)``, ``b``
-        ``(m,)`` and optional per-step bounds (default this set's)."""
-        return AllocationProblem(A, b, actuators=self, lower=lower, upper=upper)
+        ``(m,)``, optional per-step bounds (default this set's) and what to give up
+        when the demand is unreachable (see :class:`AllocationProblem`)."""
+        return AllocationProblem(A, b, actuators=self, lower=lower, upper=upper,
+                                 demand_policy=demand_policy, demand_weights=demand_weights)
 
     def __repr__(self) -> str:
         return f"ActuatorSet(n={self.n}, names={self.names})"
@@ -185,6 +189,21 @@ class AllocationProblem:
         As :class:`ActuatorSet`; with ``actuators`` only ``lower`` and ``upper`` may be
         given (the step's bounds).
     actuators : ActuatorSet, optional
+    demand_policy : {"least_residual", "direction"}
+        What an exact allocator returns when the demand is unreachable within the bounds
+        (status INFEASIBLE); a reachable demand is met either way.
+
+        ``"least_residual"`` (default)
+            Least ``||D (A tau - b)||_2`` within the bounds, ``D = diag(demand_weights)``
+            (all ones by default), then least cost among those points: the weights say
+            which demanded forces to keep first (QCAT's ``W_v``; e.g. the valve torque
+            before the vehicle's position).
+        ``"direction"``
+            The demand's direction kept: ``A tau = alpha b`` with the largest ``alpha`` in
+            ``[0, 1]`` that the bounds allow, then least cost among those points
+            ("going slower in the right direction").
+    demand_weights : array_like, shape (m,), optional
+        Positive finite weights of the demanded forces for ``"least_residual"``.
 
     Raises
     ------
@@ -193,11 +212,13 @@ class AllocationProblem:
     """
 
     __slots__ = ("A", "_bound_scale", "_demand_scale", "_has_bounds", "actuators", "b",
-                 "lower", "upper")
+                 "demand_policy", "demand_weights", "lower", "upper")
 
     def __init__(self, A, b, cost=None, lower=None, upper=None,
                  names: Sequence[str] | None = None, *,
-                 actuators: ActuatorSet | None = None) -> None:
+                 actuators: ActuatorSet | None = None,
+                 demand_policy: str = "least_residual",
+                 demand_weights=None) -> None:
         A = _as_float_array(A, "A", 2)
         m, n = A.shape
         if m == 0 or n == 0:
@@ -222,6 +243,9 @@ class AllocationProblem:
             raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
         _check_finite(A, b)
         self._set(actuators, A, b, lower, upper)
+        policy, weights = _validated_policy(demand_policy, demand_weights, m)
+        object.__setattr__(self, "demand_policy", policy)
+        object.__setattr__(self, "demand_weights", weights)
 
     def _set(self, actuators: ActuatorSet, A: np.ndarray, b: np.ndarray, lower, upper) -> None:
         setter = object.__setattr__
@@ -358,6 +382,8 @@ class AllocationProblem:
         if A is not None or b is not None:
             _check_finite(new_A, new_b)
         problem = object.__new__(AllocationProblem)
+        object.__setattr__(problem, "demand_policy", self.demand_policy)
+        object.__setattr__(problem, "demand_weights", self.demand_weights)
         if lower is None and upper is None:
             problem._set(self.actuators, new_A, new_b, None, None)
             if self.lower is not self.actuators.lower or self.upper is not self.actuators.upper:
@@ -369,8 +395,40 @@ class AllocationProblem:
                          self.upper if upper is None else upper)
         return problem
 
+    def with_policy(self, demand_policy: str = "least_residual",
+                    demand_weights=None) -> AllocationProblem:
+        """This problem with another demand policy (see the class docs)."""
+        policy, weights = _validated_policy(demand_policy, demand_weights, self.m)
+        problem = self.updated()
+        object.__setattr__(problem, "demand_policy", policy)
+        object.__setattr__(problem, "demand_weights", weights)
+        return problem
+
     def __repr__(self) -> str:
         return f"AllocationProblem(m={self.m}, n={self.n})"
+
+
+#: What an unreachable demand gives up (see :class:`AllocationProblem`).
+DEMAND_POLICIES = ("least_residual", "direction")
+
+
+def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
+    if policy not in DEMAND_POLICIES:
+        raise ValueError(f"demand_policy must be one of {', '.join(DEMAND_POLICIES)}, "
+                         f"got {policy!r}")
+    if weights is None:
+        return policy, None
+    if policy != "least_residual":
+        raise ValueError(f"demand_weights apply to demand_policy 'least_residual', "
+                         f"not {policy!r}")
+    weights = _as_float_array(weights, "demand_weights", 1)
+    if weights.shape != (m,):
+        raise ValueError(f"demand_weights must have shape ({m},), got {weights.shape}")
+    if not np.all(np.isfinite(weights)):
+        raise ValueError("demand_weights must be finite (found NaN or inf)")
+    if np.any(weights <= 0):
+        raise ValueError(f"demand_weights must be > 0, got {weights[weights <= 0][:3]}")
+    return policy, weights
 
 
 def _check_finite(A: np.ndarray, b: np.ndarray) -> None:

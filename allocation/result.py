@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from .settings import BOUND_TOL
+
+if TYPE_CHECKING:
+    from .problem import AllocationProblem
 
 
 class Status(enum.Enum):
@@ -30,11 +35,22 @@ class Status(enum.Enum):
         (bound-blind methods: ``wpi``, ``taguchi``). Do not send ``tau`` unchanged:
         the actuators will saturate and the demand will not be met; clip it (and
         expect the demand error) or use a bound-respecting allocator.
+    SATURATED
+        Keeps the bounds but does not meet ``A tau = b``: the answer of a method that
+        saturates (clipping, redistribution of saturated actuators, a relaxed demand
+        as weighted least squares, a capped iteration count) without proving that the
+        demand is unreachable or that its residual is the least. Send ``tau`` and
+        treat the controller as saturated (anti-windup) on :attr:`Allocation.unmet`;
+        :attr:`Allocation.at_lower` / :attr:`Allocation.at_upper` say which
+        actuators limit it.
     INFEASIBLE
-        The demand is unreachable within the bounds; ``tau`` is the best effort
-        (least ``||A tau - b||`` within bounds, then least cost among those), inside
-        the bounds. Send ``tau`` and treat the controller as saturated (anti-windup):
-        ``info["least_residual"]`` is the demand error left.
+        The demand is unreachable within the bounds (proven); ``tau`` is the best
+        effort of the problem's demand policy
+        (:attr:`~allocation.problem.AllocationProblem.demand_policy`), inside the
+        bounds: by default least ``||A tau - b||``, then least cost among those. Send
+        ``tau`` and treat the controller as saturated (anti-windup):
+        :attr:`Allocation.unmet` is the demand left, ``info["least_residual"]`` its
+        largest entry.
     FAILED
         The solver failed; ``tau`` is the finite fallback named in
         ``info["fallback"]`` (within the bounds) and ``info["error"]`` says why. Send
@@ -44,6 +60,7 @@ class Status(enum.Enum):
     OPTIMAL = "optimal"
     SUBOPTIMAL = "suboptimal"
     BOUNDS_VIOLATED = "bounds_violated"
+    SATURATED = "saturated"
     INFEASIBLE = "infeasible"
     FAILED = "failed"
 
@@ -67,6 +84,11 @@ class Allocation:
         Wall-clock seconds of the whole ``allocate`` call.
     info : dict
         Solver details: ``solver``, ``iterations``, ``weights``, ``fallback``, ``error``...
+    problem : AllocationProblem or None
+        The problem this allocates (read-only, shared, not copied): what
+        :attr:`achieved`, :attr:`unmet`, :attr:`at_lower` and :attr:`at_upper` are
+        computed from, on access, so that the control step pays for them only when it
+        reads them.
     """
 
     tau: np.ndarray
@@ -76,6 +98,43 @@ class Allocation:
     bound_violation: float
     solve_time: float
     info: dict[str, Any] = field(default_factory=dict)
+    problem: AllocationProblem | None = field(default=None, repr=False, compare=False)
+
+    def _problem(self) -> AllocationProblem:
+        if self.problem is None:
+            raise ValueError("this Allocation was made without its problem")
+        return self.problem
+
+    @property
+    def achieved(self) -> np.ndarray:
+        """``(m,)`` the demand produced, ``A tau`` (units of the rows of ``A``)."""
+        return self._problem().A @ self.tau
+
+    @property
+    def unmet(self) -> np.ndarray:
+        """``(m,)`` the demand left, ``b - A tau``: for anti-windup, the part of the
+        controller's demand the actuators did not produce (about 0 on success)."""
+        problem = self._problem()
+        return problem.b - problem.A @ self.tau
+
+    @property
+    def at_lower(self) -> np.ndarray:
+        """``(n,)`` bool: actuators on their lower bound (within the bound tolerance,
+        ``1e-9`` of the largest finite bound); dead actuators are on both bounds."""
+        problem = self._problem()
+        return self.tau <= problem.lower + BOUND_TOL * problem.bound_scale
+
+    @property
+    def at_upper(self) -> np.ndarray:
+        """``(n,)`` bool: actuators on their upper bound (as :attr:`at_lower`)."""
+        problem = self._problem()
+        return self.tau >= problem.upper - BOUND_TOL * problem.bound_scale
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """``(n,)`` bool: actuators on a bound, either side (:attr:`at_lower` or
+        :attr:`at_upper`)."""
+        return self.at_lower | self.at_upper
 
     @property
     def success(self) -> bool:

@@ -36,10 +36,10 @@ def percentile(values: Sequence[float], q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-STATUS_HEADERS = ("optimal", "subopt", "bounds viol", "infeas", "failed")
+STATUS_HEADERS = ("optimal", "subopt", "bounds viol", "saturated", "infeas", "failed")
 """Table headers of the status counts (:func:`status_columns`), one per :class:`Status`."""
-_STATUS_ORDER = (Status.OPTIMAL, Status.SUBOPTIMAL, Status.BOUNDS_VIOLATED, Status.INFEASIBLE,
-                 Status.FAILED)
+_STATUS_ORDER = (Status.OPTIMAL, Status.SUBOPTIMAL, Status.BOUNDS_VIOLATED, Status.SATURATED,
+                 Status.INFEASIBLE, Status.FAILED)
 
 
 def status_counts(statuses: Iterable[Status | str]) -> dict[str, int]:
