@@ -1,6 +1,7 @@
 """Allocators by name: what is installed, and how to make one.
 
-Built in: ``wpi``, ``qp`` (the fast exact default), ``qp:<backend>`` for every
+Built in: ``wpi``, ``qp`` (the fast exact default), the real-time allocators of
+:mod:`allocation.realtime` (``cgi``, ``wls``, ``fxp``, ``dir``), ``qp:<backend>`` for every
 backend that :mod:`qpsolvers` finds installed, ``nlp:ipopt`` when CasADi has IPOPT.
 Other packages add allocators without this package importing them, through the
 entry-point group ``uvms_allocation.allocators`` (name = factory) or at run time
@@ -24,9 +25,11 @@ _registered: dict[str, Callable[..., Allocator]] = {}
 def _builtin() -> dict[str, Callable[..., Allocator]]:
     from .nlp import NlpAllocator, ipopt_available
     from .qp import FastQP, QpsolversAllocator, qpsolvers_backends
+    from .realtime import realtime_factories
     from .wpi import WeightedPseudoinverse
 
     factories: dict[str, Callable[..., Allocator]] = {"wpi": WeightedPseudoinverse, "qp": FastQP}
+    factories.update(realtime_factories())
     for backend in qpsolvers_backends():
         factories[f"qp:{backend}"] = partial(QpsolversAllocator, backend)
     if ipopt_available():
