@@ -145,7 +145,11 @@ def checked_point(problem: AllocationProblem, scaled: ScaledProblem, y: np.ndarr
                         f"by {residual:.3g}, above the demand tolerance")
 
 
-def _highs(c, A_eq, b_eq, bounds, what: str):
+def solve_lp(c, A_eq, b_eq, bounds, what: str):
+    """``linprog(method="highs")`` of ``min c x`` s.t. ``A_eq x = b_eq``, ``bounds``
+    (``(k, 2)``, infinite allowed) at :data:`HIGHS_OPTIONS`; raises :class:`Unattainable`
+    when HiGHS finds it infeasible, :class:`SolverFailure` (HiGHS's status and message)
+    on any other failure; ``what`` opens the message."""
     result = linprog(c, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs",
                      options=HIGHS_OPTIONS)
     if result.status == 2:
@@ -187,7 +191,7 @@ def demand_scale(problem: AllocationProblem) -> tuple[float, np.ndarray]:
     c[-1] = -1.0
     A_eq = np.column_stack([scaled.columns, -scaled.demand])
     bounds = np.column_stack([np.r_[scaled.low, 0.0], np.r_[scaled.high, 1.0]])
-    result = _highs(c, A_eq, -scaled.held, bounds, "demand_scale")
+    result = solve_lp(c, A_eq, -scaled.held, bounds, "demand_scale")
     alpha = float(np.clip(result.x[-1], 0.0, 1.0))
     if not problem.b.any():
         alpha = 1.0

@@ -15,4 +15,7 @@ from collections.abc import Callable
 def realtime_factories() -> dict[str, Callable]:
     """The real-time allocators by registry name (see :mod:`allocation.registry`)."""
     factories: dict[str, Callable] = {}
+    from .direct import DirectAllocator
+
+    factories["dir"] = DirectAllocator
     return factories
