@@ -136,7 +136,8 @@ def norms(A: np.ndarray, axis: int = 0) -> np.ndarray:
 
 
 def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
-    """Stage one of the two-stage fallback: ``argmin ||A tau - b||_2`` over the bounds.
+    """Stage one of the two-stage fallback: ``argmin ||D (A tau - b)||_2`` over the
+    bounds, ``D = diag(problem.demand_weights)`` (the identity by default).
 
     Dead actuators (``lower == upper``) are held at their value and zero columns at the
     point of their box nearest 0; the rest goes to :func:`scipy.optimize.lsq_linear`
@@ -148,14 +149,16 @@ def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
     ill-conditioned ``A``). Finite for any valid problem; inside the bounds.
     """
     lower, upper = problem.lower, problem.upper
-    A = problem.A
+    A, b = problem.A, problem.b
+    if problem.demand_weights is not None:
+        A, b = A * problem.demand_weights[:, None], b * problem.demand_weights
     column = norms(A)
     tau = np.clip(np.zeros(problem.n), lower, upper)
     free = ~problem.fixed & (column > 0)
     tau[problem.fixed] = lower[problem.fixed]
     if not free.any():
         return tau
-    demand = problem.b - A[:, ~free] @ tau[~free]
+    demand = b - A[:, ~free] @ tau[~free]
     scale = column[free]
     columns = A[:, free] / scale
     if not problem.has_bounds:
@@ -354,11 +357,13 @@ class Allocator(ABC):
         bound-respecting allocator also when ``tau`` is not of least residual."""
         least = bounded_least_squares(problem)
         least_residual = problem.residual(least)
+        weights = 1.0 if problem.demand_weights is None else problem.demand_weights
         if demand_met(problem, least_residual, least):
             error = f"{self.name} claimed infeasible; the demand is reachable"
-        elif self.tags.respects_bounds and np.linalg.norm(problem.A @ outcome.tau - problem.b) \
-                > np.linalg.norm(problem.A @ least - problem.b) * (1 + 1e-6) \
-                + problem.demand_tolerance(least):
+        elif self.tags.respects_bounds and problem.demand_policy == "least_residual" and \
+                np.linalg.norm(weights * (problem.A @ outcome.tau - problem.b)) \
+                > np.linalg.norm(weights * (problem.A @ least - problem.b)) * (1 + 1e-6) \
+                + problem.demand_tolerance(least) * np.max(weights):
             error = f"{self.name} claimed infeasible without the least residual"
         else:
             return outcome, Status.INFEASIBLE

@@ -16,6 +16,8 @@ the bounded least squares of :mod:`allocation.qp.formulation`.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from dataclasses import dataclass
 from functools import cache
 
@@ -44,6 +46,7 @@ class _Built:
 
     least_cost: ca.Function
     least_residual: ca.Function
+    max_scale: ca.Function
     free: np.ndarray          # indices of tau that are NLP variables
     n_commands: int
     constraint_lower: np.ndarray   # bounds of the model's extra constraints
@@ -60,6 +63,12 @@ class NlpAllocator(Allocator):
         Nonlinear model producing ``tau[actuator_model.indices]`` from its commands.
     dt : float, optional
         Seconds between calls, for the model's rate limits; None disables them.
+    verbose : bool
+        Let CasADi print (its WARNING lines, e.g. "NLP is overconstrained" when dead
+        actuators and equality rows outnumber the variables). By default what it
+        prints during a solve is kept in ``info["casadi_output"]`` instead (the
+        process's ``sys.stdout`` is swapped during the solve: other threads' prints
+        meanwhile land there too).
     **ipopt_options
         IPOPT options overriding ``[ipopt]`` of ``data/defaults.toml``.
 
@@ -71,13 +80,14 @@ class NlpAllocator(Allocator):
     tags = AllocatorTags(exact=True, takes_actuator_model=True)
 
     def __init__(self, actuator_model: ActuatorModel | None = None, dt: float | None = None,
-                 **ipopt_options) -> None:
+                 verbose: bool = False, **ipopt_options) -> None:
         if actuator_model is not None and not isinstance(actuator_model, ActuatorModel):
             raise ValueError("actuator_model must implement allocation.actuators.ActuatorModel")
         if dt is not None and not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         self.actuator_model = actuator_model
         self.dt = dt
+        self.verbose = bool(verbose)
         self.ipopt_options = solver_settings("ipopt") | ipopt_options
         self._built: dict[tuple[int, int], _Built] = {}
         self.reset()
@@ -135,7 +145,12 @@ class NlpAllocator(Allocator):
         least_residual = ca.nlpsol("least_residual", "ipopt", {
             "x": x, "p": p, "f": ca.sumsqr(A @ tau - demand),
             "g": ca.vertcat(produced_tau, extra)}, options)
-        return _Built(least_cost, least_residual, free, k,
+        # The direction policy's stage 1: the largest alpha with alpha b attainable.
+        alpha = ca.SX.sym("alpha")
+        max_scale = ca.nlpsol("max_scale", "ipopt", {
+            "x": ca.vertcat(x, alpha), "p": p, "f": -alpha,
+            "g": ca.vertcat(A @ tau - alpha * demand, produced_tau, extra)}, options)
+        return _Built(least_cost, least_residual, max_scale, free, k,
                       np.asarray(extra_lower, dtype=float).ravel(),
                       np.asarray(extra_upper, dtype=float).ravel(),
                       ca.Function("tau_of", [x, p], [tau]))
@@ -167,14 +182,22 @@ class NlpAllocator(Allocator):
         if self.actuator_model is None:
             return self._done(recover(problem, solve, info,
                                       tau if is_feasible(problem, tau) else None))
-        tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
+        tau_1 = None
+        if problem.demand_policy == "direction":
+            tau_1, info_1 = self._run(built, problem, warm_start, stage="max_scale")
+            target = None if tau_1 is None else info_1["demand_scale"] * problem.b
+        if tau_1 is None:  # least residual (also when no multiple of b is attainable)
+            tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
+            target = None if tau_1 is None else problem.A @ tau_1
         if tau_1 is None:
             raise RuntimeError(f"IPOPT failed on both stages: {info_1.get('return_status')}")
         commands_1 = info_1["commands"]
-        reachable = problem.with_demand(problem.A @ tau_1)
+        reachable = problem.with_policy().with_demand(target)
         tau_2, info_2 = solve(reachable)
         if is_feasible(reachable, tau_2):
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
+            if "demand_scale" in info_1:
+                info_2["demand_scale"] = info_1["demand_scale"]
             return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2, proven=True))
         info_1.update(stage="two-stage", stage_two="failed, least residual kept",
                       commands=commands_1, least_residual=problem.residual(tau_1))
@@ -195,8 +218,12 @@ class NlpAllocator(Allocator):
         model = self.actuator_model
         free = built.free
         dt = self.dt if self.dt is not None else np.inf
-        p = np.concatenate([problem.A.ravel(order="F"), tie_break_cost(problem),
-                            self.previous_commands, [dt], problem.b])
+        A, b = problem.A, problem.b
+        if stage == "least_residual" and problem.demand_weights is not None:
+            # The weighted residual ||D (A tau - b)||: the same NLP with D A and D b.
+            A, b = A * problem.demand_weights[:, None], b * problem.demand_weights
+        p = np.concatenate([A.ravel(order="F"), tie_break_cost(problem),
+                            self.previous_commands, [dt], b])
         start_tau = (np.clip(np.zeros(problem.n), problem.lower, problem.upper)
                      if warm_start is None else np.asarray(warm_start, dtype=float))
         x0 = np.concatenate([start_tau[free], self.previous_commands])
@@ -211,14 +238,31 @@ class NlpAllocator(Allocator):
             solver = built.least_cost
             lbg = np.concatenate([problem.b, bounds_lower])
             ubg = np.concatenate([problem.b, bounds_upper])
+        elif stage == "max_scale":
+            solver = built.max_scale
+            x0, lbx, ubx = np.r_[x0, 0.0], np.r_[lbx, 0.0], np.r_[ubx, 1.0]
+            lbg = np.concatenate([np.zeros(problem.m), bounds_lower])
+            ubg = np.concatenate([np.zeros(problem.m), bounds_upper])
         else:
             solver = built.least_residual
             lbg, ubg = bounds_lower, bounds_upper
-        result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        if self.verbose:
+            result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            printed = ""
+        else:
+            # CasADi prints its warnings through Python's sys.stdout.
+            with contextlib.redirect_stdout(io.StringIO()) as output:
+                result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            printed = output.getvalue().strip()
         stats = solver.stats()
         x = np.asarray(result["x"], dtype=float).ravel()
         info = {"solver": self.name, "return_status": stats["return_status"],
                 "iterations": int(stats["iter_count"])}
+        if printed:
+            info["casadi_output"] = printed
+        if stage == "max_scale":
+            info["demand_scale"] = float(np.clip(x[-1], 0.0, 1.0))
+            x = x[:-1]
         if model:
             info["commands"] = x[free.size:]
         tau = np.asarray(built.tau_of(x, p), dtype=float).ravel()

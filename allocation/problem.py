@@ -201,7 +201,9 @@ class AllocationProblem:
         ``"direction"``
             The demand's direction kept: ``A tau = alpha b`` with the largest ``alpha`` in
             ``[0, 1]`` that the bounds allow, then least cost among those points
-            ("going slower in the right direction").
+            ("going slower in the right direction"). When not even ``alpha = 0`` is
+            attainable (held actuators whose effort the others cannot cancel), the
+            least residual instead.
     demand_weights : array_like, shape (m,), optional
         Positive finite weights of the demanded forces for ``"least_residual"``.
 

@@ -86,10 +86,16 @@ def test_exact_allocators_are_optimal_and_agree(exact_allocators, family, data):
             assert value >= best - slack, (name, drawn, exact, slack)
     else:
         least = float(np.linalg.norm(p.A @ least_residual(p) - p.b))
+        plain = p.demand_policy == "least_residual" and p.demand_weights is None
         for name, r in results.items():
             assert r.status in (Status.INFEASIBLE, Status.FAILED), (name, drawn, r.status)
             norm = float(np.linalg.norm(p.A @ r.tau - p.b))
-            assert norm <= least * (1 + 1e-6) + demand_tolerance(p, r.tau), (name, drawn)
+            # Other demand policies give up more of ||A tau - b|| (result_violations
+            # checked their own promise above).
+            if plain:
+                assert norm <= least * (1 + 1e-6) + demand_tolerance(p, r.tau), (name, drawn)
+            else:
+                assert norm >= least * (1 - 1e-6) - demand_tolerance(p, r.tau), (name, drawn)
 
 
 @pytest.mark.parametrize("family", list(ALL_FAMILIES))

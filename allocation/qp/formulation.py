@@ -41,11 +41,18 @@ Active-set polish
     equality-constrained QP in closed form, one active-set change per round.
 
 Unreachable demand (two stages, as QCAT's ``sls_alloc``)
-    Stage 1: ``tau_1 = argmin ||A tau - b||`` over the bounds (BVLS, see
-    :func:`allocation.base.bounded_least_squares`). Stage 2: the least-cost ``tau``
-    with ``A tau = A tau_1`` within the bounds, solved as above; if stage 2 fails,
-    ``tau_1`` is returned. Status INFEASIBLE either way; ``info["stage_two"]`` says
-    which.
+    Stage 1, by the problem's demand policy
+    (:attr:`~allocation.problem.AllocationProblem.demand_policy`):
+    ``"least_residual"``: ``tau_1 = argmin ||D (A tau - b)||`` over the bounds, ``D``
+    the ``demand_weights`` (BVLS, see :func:`allocation.base.bounded_least_squares`);
+    its ``A tau_1`` is unique (the projection of ``b`` on the attainable set in the
+    ``D`` norm). ``"direction"``: the largest ``alpha`` with ``alpha b`` attainable and a
+    point ``tau_1`` reaching it (one LP, :func:`allocation.attainable.demand_scale`);
+    when no multiple ``alpha`` in ``[0, 1]`` is attainable (held actuators whose effort
+    the others cannot cancel), the least residual instead.
+    Stage 2: the least-cost ``tau`` with ``A tau = A tau_1`` within the bounds, solved
+    and certified as above; if stage 2 fails, ``tau_1`` is returned. Status INFEASIBLE
+    either way; ``info["stage_two"]`` says which, ``info["demand_scale"]`` is ``alpha``.
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..attainable import Unattainable, demand_scale
 from ..base import Outcome, bounded_least_squares, demand_met, norms, within_bounds
 from ..problem import AllocationProblem
 from ..result import Status
@@ -449,8 +457,22 @@ def recover(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
 def two_stage(problem: AllocationProblem, solve: FeasibleSolve, info: dict,
               least_squares: np.ndarray, least_residual: float) -> Outcome:
     """The unreachable-demand answer (module docs): INFEASIBLE, the least-cost point of
-    the least residual when stage 2 solves, else the stage-1 point."""
-    reachable = problem.with_demand(problem.A @ least_squares)
+    the demand policy's stage-1 demand when stage 2 solves, else the stage-1 point
+    (``least_squares``: the bounded least squares of the problem, which decided that
+    the demand is unreachable)."""
+    try:
+        alpha, start = demand_scale(problem) if problem.demand_policy == "direction" \
+            else (None, None)
+    except Unattainable:  # no multiple of b is: the least residual instead (documented)
+        alpha = None
+        info["demand_scale"] = "unattainable: least residual instead"
+    if alpha is not None:
+        least_squares = start
+        reachable = problem.with_policy().with_demand(alpha * problem.b)
+        least_residual = problem.residual(least_squares)
+        info["demand_scale"] = alpha
+    else:
+        reachable = problem.with_policy().with_demand(problem.A @ least_squares)
     tau, details = _solve_reduced(reachable, solve, least_squares)
     details.pop("y", None)
     info.update(details, stage="two-stage", least_residual=least_residual)

@@ -222,7 +222,20 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
       tolerance); otherwise only when no ``tau`` with the dead actuators held meets
       the demand, with the least such residual. Besides, an allocator that respects bounds must not
       return INFEASIBLE when :func:`least_residual` meets the demand;
-    * FAILED: ``info["error"]`` says why; ``tau`` inside the bounds.
+    * SATURATED: bounds kept and demand not met (one that meets it is SUBOPTIMAL);
+      never from an exact allocator (its unreachable answer is INFEASIBLE);
+    * INFEASIBLE, besides, by the problem's demand policy
+      (:attr:`~allocation.problem.AllocationProblem.demand_policy`): with
+      ``demand_weights`` the least residual is the least weighted one; with
+      ``"direction"``, ``A tau = alpha b`` with ``alpha`` in ``[0, 1)`` and
+      ``(alpha + 1e-6) b`` out of reach within the bounds (checked by
+      :func:`least_residual`); from an exact allocator, ``tau`` is also the least-cost
+      point of the demand it reaches (proven by
+      :func:`~allocation.testing.optimality.prove_optimal` on ``A tau``);
+    * FAILED: ``info["error"]`` says why; ``tau`` inside the bounds;
+    * the typed fields, when the result carries its problem: ``achieved = A tau``,
+      ``unmet = b - A tau``, ``at_lower`` / ``at_upper`` the actuators within the bound
+      tolerance of that bound.
     """
     out: list[Violation] = []
     p = case.problem
@@ -258,6 +271,7 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
     if abs(result.bound_violation - violation) > 1e-6 * violation + 1e-3 * bound_tol:
         out.append(Violation("malformed", f"reported bound_violation {result.bound_violation!r}"
                              f" but tau leaves the bounds by {violation!r}"))
+    out.extend(_typed_field_violations(p, result, bound_tol))
     met, kept = residual <= demand_tol, violation <= bound_tol
     status = result.status
     broken = []
@@ -287,6 +301,15 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
             out.append(Violation("tag_respects_bounds", f"tags say respects_bounds, but tau "
                                  f"leaves the bounds by {violation:.3g} (BOUNDS_VIOLATED); "
                                  f"a bound-blind method must declare respects_bounds=False"))
+    elif status is Status.SATURATED:
+        if not kept:
+            out.append(Violation("untrue_saturated", "SATURATED but " + broken[-1]))
+        if met:
+            out.append(Violation("untrue_saturated", f"SATURATED but the demand is met "
+                                 f"(residual {residual:.3g}): that is SUBOPTIMAL"))
+        if tags.exact:
+            out.append(Violation("untrue_saturated", "SATURATED from an exact allocator "
+                                 "(an unreachable demand is INFEASIBLE, a reachable one met)"))
     elif status is Status.INFEASIBLE:
         out.extend(_infeasible_violations(case, tau, tags, kept, violation))
     elif status is Status.FAILED:
@@ -306,10 +329,82 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
     return out
 
 
+def _typed_field_violations(p: AllocationProblem, result: Allocation,
+                            bound_tol: float) -> list[Violation]:
+    if result.problem is None:
+        return []
+    tau, produced = result.tau, p.A @ result.tau
+    out = []
+    if not np.allclose(result.achieved, produced, rtol=1e-12, atol=0.0):
+        out.append(Violation("malformed", f"achieved {result.achieved} but A tau = {produced}"))
+    if not np.allclose(result.unmet, p.b - produced, rtol=1e-12,
+                       atol=1e-15 * float(np.abs(p.b).max(initial=0.0))):
+        out.append(Violation("malformed", f"unmet {result.unmet} but b - A tau = "
+                             f"{p.b - produced}"))
+    for name, flags, expected in (("at_lower", result.at_lower, tau <= p.lower + bound_tol),
+                                  ("at_upper", result.at_upper, tau >= p.upper - bound_tol)):
+        if flags.shape != (p.n,) or flags.dtype != bool or np.any(flags != expected):
+            out.append(Violation("malformed", f"{name} {flags} but the bounds give {expected}"))
+    return out
+
+
+def _row_weighted(p: AllocationProblem) -> AllocationProblem:
+    """``p`` with rows and demand multiplied by its ``demand_weights`` (the same set of
+    feasible points; least residual there = least weighted residual of ``p``)."""
+    if p.demand_weights is None:
+        return p
+    return p.updated(A=p.A * p.demand_weights[:, None], b=p.b * p.demand_weights)
+
+
+def _ray_attainable(p: AllocationProblem) -> bool:
+    """Whether some ``alpha b``, ``alpha`` in ``[0, 1]``, is attainable within the bounds
+    (else the direction policy falls back to the least residual): the least
+    ``||A tau - alpha b||`` over the box and ``alpha`` (:func:`least_residual` of the
+    problem with the column ``-b`` added and demand 0) meets the tolerance."""
+    ray = AllocationProblem(np.column_stack([p.A, -p.b]), np.zeros(p.m), np.zeros(p.n + 1),
+                            np.r_[p.lower, 0.0], np.r_[p.upper, 1.0])
+    best = least_residual(ray)
+    return _residual(ray, best) <= demand_tolerance(ray, best)
+
+
+def _direction_violations(p: AllocationProblem, tau: np.ndarray) -> list[Violation]:
+    """INFEASIBLE under ``demand_policy="direction"``: ``A tau = alpha b``, ``alpha`` in
+    ``[0, 1)`` (the demand's direction kept) and no larger multiple reachable."""
+    produced = p.A @ tau
+    alpha = float(produced @ p.b) / float(p.b @ p.b)
+    target = p.with_demand(alpha * p.b)
+    out = []
+    if not -1e-9 <= alpha < 1.0:
+        out.append(Violation("untrue_infeasible", f"INFEASIBLE (direction) with A tau = "
+                             f"{alpha:.6g} b: not a scaling in [0, 1)"))
+    if _residual(target, tau) > 10 * demand_tolerance(target, tau):
+        out.append(Violation("untrue_infeasible", f"INFEASIBLE (direction) but A tau is not "
+                             f"parallel to b (off by {_residual(target, tau):.3g})"))
+    larger = p.with_demand(min(1.0, max(alpha, 0.0) + 1e-6) * p.b)
+    best = least_residual(larger)
+    if _residual(larger, best) <= demand_tolerance(larger, best):
+        out.append(Violation("untrue_infeasible", f"INFEASIBLE (direction) at scale "
+                             f"{alpha:.9g}, but {min(1.0, alpha + 1e-6):.9g} b is reachable"))
+    return out
+
+
 def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Violation]:
     p = case.problem
     out = []
-    norm = float(np.linalg.norm(p.A @ tau - p.b))
+    if tags.exact and kept:
+        reached = p.with_policy().with_demand(p.A @ tau)
+        verdict = prove_optimal(reached, tau)
+        if not verdict.proven:
+            out.append(Violation("untrue_infeasible", f"INFEASIBLE but tau is not the least "
+                                 f"cost of the demand it reaches: {verdict.describe()}"))
+    if p.demand_policy == "direction" and tags.respects_bounds and _ray_attainable(p):
+        out.extend(_direction_violations(p, tau))
+        if case.reachable:
+            out.append(Violation("infeasible_on_reachable", "INFEASIBLE (direction) on a "
+                                 "demand reachable by construction"))
+        return out
+    weighted = _row_weighted(p)
+    norm = float(np.linalg.norm(weighted.A @ tau - weighted.b))
     if tags.respects_bounds:
         best = least_residual(p)
         what = "bounded"
@@ -332,8 +427,11 @@ def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Viola
         if _residual(p, best) <= demand_tolerance(p, best):
             out.append(Violation("untrue_infeasible", f"INFEASIBLE but the {what} least "
                                  f"squares meets the demand (residual {_residual(p, best):.3g})"))
-    least = float(np.linalg.norm(p.A @ best - p.b))
-    if norm > least * (1 + LEAST_RESIDUAL_RTOL) + demand_tolerance(p, tau):
+    if weighted is not p:
+        best = least_residual(weighted, bounded=tags.respects_bounds)
+        what += " weighted"
+    least = float(np.linalg.norm(weighted.A @ best - weighted.b))
+    if norm > least * (1 + LEAST_RESIDUAL_RTOL) + demand_tolerance(weighted, tau):
         out.append(Violation("untrue_infeasible", f"INFEASIBLE with ||A tau - b|| = {norm:.12g},"
                              f" not the least: the {what} least squares reaches {least:.12g}"))
     return out

@@ -320,9 +320,39 @@ def small_zero_cost_columns(rng: np.random.Generator) -> Case:
                 True)
 
 
+def _unreachable_or_not(rng: np.random.Generator) -> tuple[Case, AllocationProblem]:
+    """An :func:`unreachable` case, a fifth of them with the demand pulled back inside
+    (half-way to a box point, so reachable by construction)."""
+    case = unreachable(rng)
+    problem = case.problem
+    if rng.random() < 0.2:
+        inside = problem.lower + rng.random(problem.n) * (problem.upper - problem.lower)
+        problem = problem.with_demand(problem.A @ inside)
+        return Case(case.family, problem, True), problem
+    return case, problem
+
+
+def weighted_demand(rng: np.random.Generator) -> Case:
+    """Demand policy ``least_residual`` with ``demand_weights`` over six decades (which
+    demanded forces to keep first), on mostly unreachable demands."""
+    case, problem = _unreachable_or_not(rng)
+    weights = 10.0 ** rng.uniform(-3.0, 3.0, size=problem.m)
+    return Case("weighted_demand", problem.with_policy("least_residual", weights),
+                case.reachable)
+
+
+def direction_demand(rng: np.random.Generator) -> Case:
+    """Demand policy ``direction`` (the demand scaled down until reachable), on mostly
+    unreachable demands."""
+    case, problem = _unreachable_or_not(rng)
+    return Case("direction_demand", problem.with_policy("direction"), case.reachable)
+
+
 MORE_FAMILIES: dict[str, Callable[[np.random.Generator], Case]] = {
     "per_step_bounds": per_step_bounds,
     "small_zero_cost_columns": small_zero_cost_columns,
+    "weighted_demand": weighted_demand,
+    "direction_demand": direction_demand,
 }
 """Families added after :data:`FAMILIES` was fixed (kept apart so that :func:`cases` and
 the benchmarks built on it draw the same problems as before); :func:`draw_case` knows
