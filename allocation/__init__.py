@@ -16,6 +16,7 @@ from .base import (
     set_strict,
     strict_mode,
 )
+from .limits import fault_bounds, rate_limited_bounds
 from .problem import ActuatorSet, AllocationProblem
 from .registry import available_allocators, make_allocator, register_allocator
 from .result import Allocation, Status
@@ -34,7 +35,9 @@ __all__ = [
     "available_allocators",
     "bounded_least_squares",
     "fallback_tau",
+    "fault_bounds",
     "make_allocator",
+    "rate_limited_bounds",
     "register_allocator",
     "set_strict",
     "strict_mode",
