@@ -5,7 +5,9 @@ The 60 s valve turn of the paper with ``fixed`` (W_fixed, its baseline), ``taguc
 analogues of its Tables 7-11 and writing the figures of its Figs. 11-15 to ``out/``;
 then a short snapshots table: every available allocator, ``nlp:ipopt`` included, on
 allocation problems recorded along the turn under several plant scenarios, with its
-gap to the optimum and its time per call. All runs share one pool of worker
+gap to the optimum and its time per call; then, from the same problems, the table of
+the real-time (non-exact) methods against the optimum
+(:mod:`benchmarks.realtime_table`). All runs share one pool of worker
 processes: about 30 s on two cores (the target: under 2 minutes). ``nlp:ipopt`` in
 the closed loop takes about 2 ms a step, 2 minutes for the 60 s turn alone: run it
 with ``uvms-bench valve``.
@@ -25,6 +27,7 @@ from .options import (
     scenario_names,
     settings,
 )
+from .realtime_table import print_realtime
 from .snapshots_bench import (
     print_snapshots,
     snapshot_task,
@@ -90,6 +93,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     print()
     print_snapshots(snapshots_report, snapshots_header(snapshots_report, scenarios,
                                                        [args.seed]))
+    print()
+    realtime = print_realtime(snapshots_report)
     for path in valve_report.get("plots", []):
         print(f"wrote {path}")
-    return {"valve": valve_report, "snapshots": snapshots_report}
+    return {"valve": valve_report, "snapshots": snapshots_report, "realtime": realtime}
