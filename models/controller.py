@@ -22,7 +22,14 @@ import numpy as np
 
 from allocation import ActuatorSet, Allocation, Allocator
 
-from .model import ACTUATOR_NAMES, UvmsModel, compute_dynamics, compute_kinematics
+from . import kernels
+from .model import (
+    ACTUATOR_NAMES,
+    UvmsModel,
+    compute_dynamics,
+    compute_kinematics,
+    raise_configuration_error,
+)
 from .thrusters import ThrusterModel
 
 
@@ -62,6 +69,8 @@ class Controller:
         self.search_every = int(search_every)
         self.kp = np.array(p["control.kp"], dtype=float)
         self.kd = np.array(p["control.kd"], dtype=float)
+        self.kp.setflags(write=False)
+        self.kd.setflags(write=False)
         self.valve_friction_feedforward = bool(p["control.valve_friction_feedforward"])
         cost = np.array([p["control.vehicle_cost"]] * 6 + [p["control.joint_cost"]] * 6,
                         dtype=float)
@@ -76,17 +85,49 @@ class Controller:
         """The generalized force ``u`` (4,) at measured ``q``, ``qd``; fills ``self.data``.
 
         With ``control.valve_friction_feedforward`` (the default) ``u[3]`` includes the
-        nominal valve friction :func:`valve_friction` at ``qd[3]``.
+        nominal valve friction :func:`valve_friction` at ``qd[3]``. Kinematics, dynamics
+        and the law run in one compiled call (:func:`models.kernels.demand`);
+        :func:`reference_demand` is the same in numpy.
+
+        Parameters
+        ----------
+        q, qd : array_like, shape (4,)
+            Measured ``q_u`` (m, rad) and ``q_u'``.
+        q_d, qd_d, qdd_d : array_like, shape (4,)
+            Desired ``q_u`` and its first two time derivatives.
+        time : float, optional
+            s, named in error messages.
+
+        Raises
+        ------
+        WorkspaceError, SingularityError
+            At a configuration the kinematics refuses.
+        ValueError
+            Inputs not of shape (4,).
         """
         model, data = self.model, self.data
-        compute_kinematics(model, data, q, time)
-        compute_dynamics(model, data)
-        acceleration = qdd_d + self.kd * (qd_d - qd) + self.kp * (q_d - q)
-        u = data.M_u @ acceleration + data.D_u @ qd
-        if self.valve_friction_feedforward:
-            u[3] += valve_friction(qd[3], model.valve_coulomb, model.valve_viscous,
-                                   model.valve_stribeck)
+        u = np.empty(4)
+        try:
+            closure = kernels.demand(model.kernel_constants, data.buffer, q, qd, q_d, qd_d,
+                                     qdd_d, self.kp, self.kd, self.valve_friction_feedforward, u)
+        except TypeError:  # not float64 arrays (lists, integers): convert once
+            q, qd, q_d, qd_d, qdd_d = (np.asarray(a, dtype=float).ravel()
+                                       for a in (q, qd, q_d, qd_d, qdd_d))
+            closure = kernels.demand(model.kernel_constants, data.buffer, q, qd, q_d, qd_d,
+                                     qdd_d, self.kp, self.kd, self.valve_friction_feedforward, u)
+        if closure < 0.0:
+            self._refuse(closure, [q, qd, q_d, qd_d, qdd_d], time)
+        data.closure = closure
         return u
+
+    def _refuse(self, code: float, arguments: list, time: float | None) -> None:
+        """Raise the error of a kernel's refusal ``code`` (see :mod:`models.kernels`)."""
+        if code == kernels.BAD_SHAPE:
+            shapes = ", ".join(f"{name} {np.shape(a)}" for name, a in
+                               zip(("q", "qd", "q_d", "qd_d", "qdd_d"), arguments, strict=True))
+            raise ValueError(f"demand needs arrays of shape (4,), got {shapes}")
+        raise_configuration_error(self.model, np.asarray(arguments[0], dtype=float).tolist(),
+                                  time)
 
     def step(self, k: int, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
              qdd_d: np.ndarray, time: float | None = None) -> tuple[Allocation, np.ndarray, bool]:
@@ -106,3 +147,18 @@ class Controller:
         allocation = call(problem, self._previous_tau)
         self._previous_tau = allocation.tau
         return allocation, u, searched
+
+
+def reference_demand(controller: Controller, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray,
+                     qd_d: np.ndarray, qdd_d: np.ndarray) -> np.ndarray:
+    """:meth:`Controller.demand` in numpy (the reference of ``kernels.demand``); fills
+    ``controller.data`` likewise."""
+    model, data = controller.model, controller.data
+    compute_kinematics(model, data, q)
+    compute_dynamics(model, data)
+    acceleration = qdd_d + controller.kd * (qd_d - qd) + controller.kp * (q_d - q)
+    u = data.M_u @ acceleration + data.D_u @ qd
+    if controller.valve_friction_feedforward:
+        u[3] += valve_friction(qd[3], model.valve_coulomb, model.valve_viscous,
+                               model.valve_stribeck)
+    return u

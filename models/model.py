@@ -25,18 +25,22 @@ Dynamics (Coriolis neglected, neutral buoyancy [paper]): every body's twist is l
 ``Lambda^T M_all Lambda``) and ``D_u = sum_b K_b^T D_b K_b`` with rigid-body plus added
 mass and linear drag per body (vehicle, six links, valve).
 
-The hot path (:func:`compute_kinematics`, :func:`compute_dynamics`) is scalar ``math`` for
-the trigonometry and one scatter into preallocated buffers, then three small matmuls.
+The hot path (:func:`compute_kinematics`, :func:`compute_dynamics`) is compiled
+(:mod:`models.kernels`, numba): one call each into the data's flat buffer. The same maths in
+plain Python, :func:`reference_kinematics` and :func:`reference_dynamics`, is what the
+kernels are tested against and what writes the error messages.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from .errors import SingularityError, WorkspaceError
+from . import kernels
+from .errors import ConfigurationError, SingularityError, WorkspaceError
 from .params import Params, load_params
 
 ACTUATOR_NAMES: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz",
@@ -76,6 +80,8 @@ class UvmsModel:
         (6 links x [vx, vy, omega], vehicle [u, v, r], valve), for ``K^T diag K``.
     valve_coulomb, valve_viscous, valve_stribeck : float
         Valve friction ``tau_c`` (N m), ``b_V`` (N m s/rad), ``v_s`` (rad/s).
+    kernel_constants : ndarray, shape (73,), read-only
+        All of the above packed for the compiled kernels (layout ``models.kernels.C_*``).
     """
 
     params: Params
@@ -94,6 +100,30 @@ class UvmsModel:
     valve_coulomb: float
     valve_viscous: float
     valve_stribeck: float
+    kernel_constants: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        k = np.zeros(kernels.C_SIZE)
+        k[kernels.C_LENGTHS:kernels.C_LENGTHS + 6] = np.ravel(self.link_lengths)
+        k[kernels.C_BASE:kernels.C_BASE + 4] = np.ravel(self.base)
+        k[kernels.C_ELBOW:kernels.C_ELBOW + 2] = self.elbow
+        k[kernels.C_VALVE_CENTRE:kernels.C_VALVE_CENTRE + 2] = self.valve_centre
+        k[kernels.C_GRASP_RADIUS] = self.grasp_radius
+        k[kernels.C_TOOL_OFFSET] = self.working_tool_offset
+        k[kernels.C_CLAMP_POINT:kernels.C_CLAMP_POINT + 2] = self.clamp_point
+        k[kernels.C_CLAMP_ANGLE] = self.clamp_angle
+        k[kernels.C_SINGULAR] = self.singular_sin_min
+        k[kernels.C_COM:kernels.C_COM + 6] = np.ravel(self.com_distance)
+        k[kernels.C_MASS_SQRT:kernels.C_MASS_SQRT + 22] = self.body_mass_sqrt
+        k[kernels.C_DRAG_SQRT:kernels.C_DRAG_SQRT + 22] = self.body_drag_sqrt
+        k[kernels.C_VALVE_COULOMB] = self.valve_coulomb
+        k[kernels.C_VALVE_VISCOUS] = self.valve_viscous
+        k[kernels.C_VALVE_STRIBECK] = self.valve_stribeck
+        k.setflags(write=False)
+        object.__setattr__(self, "kernel_constants", k)
+        # The kernels are compiled (or loaded from the disk cache) with the first model,
+        # not on the first step of a run.
+        kernels.load()
 
     @classmethod
     def from_params(cls, params: Params | None = None, *,
@@ -156,14 +186,6 @@ class UvmsModel:
             valve_stribeck=float(p["valve.stribeck_velocity"]),
         )
 
-    @property
-    def _body_sqrt(self) -> np.ndarray:
-        cached = self.__dict__.get("_body_sqrt_cache")
-        if cached is None:
-            cached = np.stack([self.body_mass_sqrt, self.body_drag_sqrt])[:, :, None]
-            object.__setattr__(self, "_body_sqrt_cache", cached)
-        return cached
-
     def create_data(self) -> UvmsData:
         """Fresh per-step buffers for this model."""
         return UvmsData()
@@ -205,75 +227,24 @@ class UvmsData:
     """
 
     def __init__(self) -> None:
-        # One flat scratch array holds every buffer that the kinematics fills, so one
-        # fancy-indexed assignment per step writes them all.
-        sizes = {"q_all": 10, "Gamma": 48, "Lambda": 40, "QT": 72, "P": 54, "K": 88}
-        offsets, total = {}, 0
-        for name, size in sizes.items():
-            offsets[name] = total
-            total += size
-        self._scratch = np.zeros(total)
-        def view(name: str, shape: tuple[int, ...]) -> np.ndarray:
-            start = offsets[name]
-            return self._scratch[start:start + sizes[name]].reshape(shape)
-
-        self.q_all = view("q_all", (10,))
-        self.Gamma = view("Gamma", (12, 4))
-        self.Lambda = view("Lambda", (10, 4))
-        self._QT = view("QT", (6, 3, 4))
-        self._P = view("P", (2, 9, 3))
-        self.K = view("K", (22, 4))
-        self._Kv = self.K[18:22]
-        self._K_links = self.K[:18].reshape(2, 9, 4)
-        self._QT_arms = self._QT.reshape(2, 9, 4)
-        self._G = self.Gamma[6:12].reshape(2, 3, 4)
-        self._PG = np.zeros((2, 9, 4))
-        self._weighted = np.zeros((2, 22, 4))
-        self._weighted_T = self._weighted.transpose(0, 2, 1)
+        # Every buffer is a view of one flat array (layout models.kernels.D_*), so that
+        # a compiled kernel fills them all from one argument.
+        k = kernels
+        self.buffer = np.zeros(k.D_SIZE)
+        self.q_all = self.buffer[k.D_Q_ALL:k.D_Q_ALL + 10]
+        self.Gamma = self.buffer[k.D_GAMMA:k.D_GAMMA + 48].reshape(12, 4)
+        self.Lambda = self.buffer[k.D_LAMBDA:k.D_LAMBDA + 40].reshape(10, 4)
+        self.K = self.buffer[k.D_K:k.D_K + 88].reshape(22, 4)
+        self.M_u = self.buffer[k.D_M:k.D_M + 16].reshape(4, 4)
+        self.D_u = self.buffer[k.D_D:k.D_D + 16].reshape(4, 4)
         self.closure = 0.0
-        # M_u and D_u are the two halves of one array so that one batched product fills both.
-        self._MD = np.zeros((2, 4, 4))
-        self.M_u = self._MD[0]
-        self.D_u = self._MD[1]
+        # Entries that do not depend on the configuration, set once (the kernels write
+        # only the others).
         self.Lambda[0:3, 0:3] = np.eye(3)
         self.Lambda[9, 3] = 1.0
         self.Gamma[5, 2] = 1.0
-        self._QT[:, 2, 2] = 1.0
-        self._Kv[2, 2] = 1.0
-        self._Kv[3, 3] = 1.0
-        P = self._P.reshape(2, 3, 3, 3)  # arm, link k, twist row, joint j
-        for k in range(3):
-            P[:, k, 2, :k + 1] = 1.0
-        self._index = self._scatter_index(offsets)
-
-    @staticmethod
-    def _scatter_index(offsets: dict[str, int]) -> np.ndarray:
-        """Flat scratch positions of the values :func:`compute_kinematics` lists, in order."""
-        index: list[int] = []
-        index += [offsets["q_all"] + i for i in range(10)]
-        g, lam = offsets["Gamma"], offsets["Lambda"]
-        for arm in range(2):
-            for row in range(3):
-                for col in range(4):
-                    index.append(g + (6 + 3 * arm + row) * 4 + col)
-        for arm in range(2):
-            for row in range(3):
-                for col in range(4):
-                    index.append(lam + (3 + 3 * arm + row) * 4 + col)
-        # Vehicle rows: Gamma rows 0, 1 and the vehicle block of K: (c, s, -s, c).
-        for base, stride in ((g, 4), (offsets["K"] + 18 * 4, 4)):
-            index += [base + 0, base + 1, base + stride + 0, base + stride + 1]
-        qt = offsets["QT"]
-        for link in range(6):
-            row0, row1 = qt + link * 12, qt + link * 12 + 4
-            index += [row0, row0 + 1, row0 + 2, row1, row1 + 1, row1 + 2]
-        p = offsets["P"]
-        for arm in range(2):
-            for k in range(3):
-                for j in range(k + 1):
-                    index.append(p + ((arm * 3 + k) * 3 + 0) * 3 + j)
-                    index.append(p + ((arm * 3 + k) * 3 + 1) * 3 + j)
-        return np.array(index, dtype=np.intp)
+        self.K[20, 2] = 1.0
+        self.K[21, 3] = 1.0
 
 
 def _arm_solution(model: UvmsModel, arm: int, x: float, y: float, c: float, s: float,
@@ -350,8 +321,7 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
     ----------
     model : UvmsModel
     data : UvmsData
-        Receives ``q_all``, ``Gamma``, ``Lambda`` and the twist geometry for
-        :func:`compute_dynamics`.
+        Receives ``q_all``, ``Gamma``, ``Lambda``, ``K`` and ``closure``.
     q_u : sequence of 4 floats
         ``[x (m), y (m), psi (rad), qV (rad)]``.
     time : float, optional
@@ -363,28 +333,87 @@ def compute_kinematics(model: UvmsModel, data: UvmsData, q_u, time: float | None
         (``ValueError`` subclasses) naming the arm, the configuration and the time.
     """
     x, y, psi, qV = q_u.tolist() if isinstance(q_u, np.ndarray) else (float(v) for v in q_u)
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi) and math.isfinite(qV)):
-        when = "" if time is None else f" at t = {time:.4f} s"
-        raise WorkspaceError(f"non-finite configuration q_u = {[x, y, psi, qV]}{when}")
-    c, s = math.cos(psi), math.sin(psi)
-    working, clamping = model.tool_targets(qV)
-    qw, gw, lw, pw, rw = _arm_solution(model, 0, x, y, c, s, psi, working, time)
-    qc, gc, lc, pc, rc = _arm_solution(model, 1, x, y, c, s, psi, clamping, time)
-    data.closure = max(rw, rc)
-    data._scratch[data._index] = (x, y, psi, *qw, *qc, qV, *gw, *gc, *gw, *gc,
-                                  c, s, -s, c, c, s, -s, c, *lw, *lc, *pw, *pc)
+    closure = kernels.kinematics(model.kernel_constants, data.buffer, x, y, psi, qV)
+    if closure < 0.0:
+        raise_configuration_error(model, (x, y, psi, qV), time)
+    data.closure = closure
 
 
 def compute_dynamics(model: UvmsModel, data: UvmsData) -> None:
     """Reduced mass and drag matrices ``M_u``, ``D_u`` (4 x 4) at the configuration of the
     last :func:`compute_kinematics` call, into ``data``."""
-    # Link twists K_link = Q T + P G (G: the arm's rows of Gamma); the vehicle rows of K
-    # (T) and the valve row (e4) are already in place. Then M_u and D_u in one batched
-    # product of the rows scaled by sqrt(mass) and sqrt(drag). Four numpy calls.
-    np.matmul(data._P, data._G, out=data._PG)
-    np.add(data._QT_arms, data._PG, out=data._K_links)
-    np.multiply(data.K, model._body_sqrt, out=data._weighted)
-    np.matmul(data._weighted_T, data._weighted, out=data._MD)
+    kernels.dynamics(model.kernel_constants, data.buffer)
+
+
+def raise_configuration_error(model: UvmsModel, q_u, time: float | None) -> None:
+    """Raise the error the reference kinematics raises at ``q_u`` (a compiled kernel
+    refused it): the message names the arm, the configuration and the time.
+
+    Raises
+    ------
+    WorkspaceError, SingularityError
+        Always (``ConfigurationError`` if the reference, against expectation, accepts it).
+    """
+    reference_kinematics(model, q_u, time)
+    raise ConfigurationError(f"kinematics refused q_u = {list(q_u)} (compiled kernel) but "
+                             "the reference accepted it")
+
+
+def reference_kinematics(model: UvmsModel, q_u, time: float | None = None) -> dict[str, Any]:
+    """:func:`compute_kinematics` in plain Python and numpy (the reference of the kernel).
+
+    Returns
+    -------
+    dict
+        ``q_all`` (10,), ``Gamma`` (12, 4), ``Lambda`` (10, 4), ``K`` (22, 4) and
+        ``closure`` (m), fresh arrays.
+
+    Raises
+    ------
+    WorkspaceError, SingularityError
+        As :func:`compute_kinematics`.
+    """
+    x, y, psi, qV = (float(v) for v in q_u)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi) and math.isfinite(qV)):
+        when = "" if time is None else f" at t = {time:.4f} s"
+        raise WorkspaceError(f"non-finite configuration q_u = {[x, y, psi, qV]}{when}")
+    c, s = math.cos(psi), math.sin(psi)
+    q_all = np.zeros(10)
+    Gamma, Lambda, K = np.zeros((12, 4)), np.zeros((10, 4)), np.zeros((22, 4))
+    q_all[[0, 1, 2, 9]] = x, y, psi, qV
+    Lambda[0:3, 0:3] = np.eye(3)
+    Lambda[9, 3] = 1.0
+    Gamma[0:2, 0:2] = [[c, s], [-s, c]]
+    Gamma[5, 2] = 1.0
+    K[18:20, 0:2] = [[c, s], [-s, c]]
+    K[20, 2] = K[21, 3] = 1.0
+    closure = 0.0
+    for arm, target in enumerate(model.tool_targets(qV)):
+        q, g, links, lever, residual = _arm_solution(model, arm, x, y, c, s, psi, target, time)
+        closure = max(closure, residual)
+        q_all[3 + 3 * arm:6 + 3 * arm] = q
+        G = np.array(g).reshape(3, 4)
+        Gamma[6 + 3 * arm:9 + 3 * arm] = Lambda[3 + 3 * arm:6 + 3 * arm] = G
+        for k in range(3):
+            row = 3 * (3 * arm + k)
+            QT = np.zeros((3, 4))
+            QT[0:2, 0:3] = np.reshape(links[6 * k:6 * k + 6], (2, 3))
+            QT[2, 2] = 1.0
+            P = np.zeros((3, 3))
+            start = k * (k + 1)  # lever pairs of the links before this one
+            for j in range(k + 1):
+                P[0:2, j] = lever[start + 2 * j:start + 2 * j + 2]
+                P[2, j] = 1.0
+            K[row:row + 3] = QT + P @ G
+    return {"q_all": q_all, "Gamma": Gamma, "Lambda": Lambda, "K": K, "closure": closure}
+
+
+def reference_dynamics(model: UvmsModel, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(M_u, D_u)`` from the twist map ``K`` (22, 4) in numpy (the kernel's reference):
+    ``K^T diag(m) K`` and ``K^T diag(b) K``."""
+    weighted_mass = K * model.body_mass_sqrt[:, None]
+    weighted_drag = K * model.body_drag_sqrt[:, None]
+    return weighted_mass.T @ weighted_mass, weighted_drag.T @ weighted_drag
 
 
 def tool_pose(model: UvmsModel, arm: int, x: float, y: float, psi: float,

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from . import kernels
 from .params import Params, load_params
 
 COMMAND_NAMES: tuple[str, ...] = ("f1", "f2", "f3", "f4", "alpha1", "alpha2", "alpha3", "alpha4")
@@ -42,6 +43,9 @@ class ThrusterModel:
         N, see the module docstring.
     horizontal, vertical : ndarray, shape (3, 4)
         ``[Fx, Fy, Mz] = horizontal @ h`` and ``[Fz + offset, Mx, My] = vertical @ v``.
+    kernel_constants : ndarray, shape (37,), read-only
+        The constants of :meth:`realize` packed for the compiled plant step (layout
+        ``models.kernels.T_*``).
     """
 
     def __init__(self, params: Params | None = None) -> None:
@@ -63,11 +67,23 @@ class ThrusterModel:
         self._vertical_pinv = np.linalg.pinv(self.vertical)
         for matrix in (self.horizontal, self.vertical, self._horizontal_pinv, self._vertical_pinv):
             matrix.setflags(write=False)
-        # Plain-float copies for the per-step scalar path (numpy's call overhead dominates
-        # at this size).
+        # Plain-float copies for the scalar reference path (realize), and everything
+        # realize needs in one array for the compiled one.
         self._hp = tuple(map(tuple, self._horizontal_pinv.tolist()))
         self._vp = tuple(map(tuple, self._vertical_pinv.tolist()))
         self._sb, self._cb = tuple(sb.tolist()), tuple(cb.tolist())
+        k = np.zeros(kernels.T_SIZE)
+        k[kernels.T_HPINV:kernels.T_HPINV + 12] = self._horizontal_pinv.ravel()
+        k[kernels.T_VPINV:kernels.T_VPINV + 12] = self._vertical_pinv.ravel()
+        k[kernels.T_SIN:kernels.T_SIN + 4] = sb
+        k[kernels.T_COS:kernels.T_COS + 4] = cb
+        k[kernels.T_RADIUS] = radius
+        k[kernels.T_MAX_THRUST] = self.max_thrust
+        k[kernels.T_MAX_TILT] = self.max_tilt
+        k[kernels.T_MAX_TILT_RATE] = self.max_tilt_rate
+        k[kernels.T_BUOYANCY] = self.buoyancy_offset
+        k.setflags(write=False)
+        self.kernel_constants = k
 
     def wrench_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Outer box of the body wrench over ``|f_i| <= max_thrust``: ``(lower, upper)``, each (6,).
@@ -116,7 +132,8 @@ class ThrusterModel:
     def realize(self, wrench: list[float] | None, commands: list[float] | None,
                 previous: list[float], dt: float, gain: tuple[float, ...]
                 ) -> tuple[list[float], list[float], list[float]]:
-        """One plant step of the thrusters, in plain floats (the hot path).
+        """One plant step of the thrusters, in plain floats (the reference of the compiled
+        step, :func:`models.kernels.realize`, which the plant runs).
 
         Parameters
         ----------
