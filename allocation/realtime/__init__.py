@@ -15,6 +15,11 @@ from collections.abc import Callable
 def realtime_factories() -> dict[str, Callable]:
     """The real-time allocators by registry name (see :mod:`allocation.registry`)."""
     factories: dict[str, Callable] = {}
+    from .cgi import CascadedGeneralizedInverse
+    from .fxp import FixedPoint
+    from .wls import WeightedLeastSquares
+
+    factories.update(cgi=CascadedGeneralizedInverse, wls=WeightedLeastSquares, fxp=FixedPoint)
     from .direct import DirectAllocator
 
     factories["dir"] = DirectAllocator

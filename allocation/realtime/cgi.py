@@ -1,0 +1,169 @@
+"""``cgi``: the cascaded generalized inverse (the redistributed pseudoinverse).
+
+With ``W = diag(w)``, ``w > 0`` (default the problem's ``tie_break_cost``, as ``wpi``)::
+
+    round 1:  tau = W^-1 A^T (A W^-1 A^T)^-1 b                 (the weighted pseudoinverse)
+    round k:  every actuator that left [lower, upper] is fixed at the bound it crossed;
+              the free ones get the weighted pseudoinverse of the demand they are left,
+              b - A_fixed tau_fixed, on their own columns
+
+until a round leaves every free actuator within its bounds or none is free. An actuator
+once fixed stays fixed, so there are at most ``n`` rounds (one pseudoinverse each).
+Dead actuators (``lower == upper``) are held from the start. When the free columns
+cannot produce what is left (they have lost rank), a round takes the least-squares
+solution of least ``tau^T W tau``, weighted by the problem's ``demand_weights`` (QCAT's
+``W_v``) when it has them.
+
+The method of QCAT 1.2's ``cgi_alloc.m`` (Härkegård) with ``u_d = 0``, written here in
+numpy; the rounds are :func:`redistribute`, which ``wpi`` and ``taguchi`` reuse for their
+``saturate="redistribute"`` option. It keeps the bounds always; it meets the demand when
+the last round's free actuators can produce what is left (status SUBOPTIMAL), otherwise
+it says SATURATED (it does not prove the demand unreachable: a redistribution can fix
+an actuator that the optimum would have kept free). Not exact: no optimality is claimed
+even when the demand is met.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import lapack
+
+from ..base import Allocator, AllocatorTags, Outcome
+from ..problem import ActuatorSet, AllocationProblem
+from ..result import Status
+from ..settings import RESIDUAL_TOL
+
+
+def saturated_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> Outcome:
+    """The outcome of a bound-keeping method that may miss the demand: SUBOPTIMAL when
+    ``tau`` meets it (to the demand tolerance), SATURATED otherwise (never OPTIMAL or
+    INFEASIBLE: such methods prove neither); residual and tolerance handed to the base
+    class, which checks them again."""
+    residual = problem.residual(tau)
+    tolerance = problem.demand_tolerance(tau)
+    status = Status.SUBOPTIMAL if residual <= tolerance else Status.SATURATED
+    return Outcome(tau, status, info, residual, demand_tolerance=tolerance)
+
+
+def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
+                demand_weights: np.ndarray | None) -> np.ndarray:
+    """The weighted pseudoinverse of ``r`` on the columns with ``inverse > 0`` (``inverse``
+    = ``1 / w`` there, 0 on the fixed actuators, whose entries come back 0).
+
+    The closed form ``W^-1 A^T (A W^-1 A^T)^-1 r`` (one Cholesky solve of size ``m``)
+    when it reproduces ``r`` to the demand tolerance; otherwise (free columns of lower
+    rank, or an ill-conditioned Gram matrix) ``W^-1/2 pinv(D A W^-1/2) D r`` (``D`` the
+    demand weights), the least ``tau^T W tau`` among the least-squares solutions, or the
+    closed form if that has the smaller weighted residual.
+    """
+    _, y, status = lapack.dposv((A * inverse).dot(A.T), r)
+    closed = None
+    if status == 0:
+        closed = inverse * y.dot(A)
+        miss = np.abs(A.dot(closed) - r).max()
+        if miss <= RESIDUAL_TOL * max(np.abs(r).max(), (np.abs(A).dot(np.abs(closed))).max()):
+            return closed
+    root = np.sqrt(inverse)
+    rows, rhs = (A, r) if demand_weights is None else \
+        (A * demand_weights[:, None], r * demand_weights)
+    least = root * np.linalg.lstsq(rows * root, rhs, rcond=None)[0]
+    if closed is not None and np.all(np.isfinite(closed)) and \
+            np.linalg.norm(rows.dot(closed) - rhs) < np.linalg.norm(rows.dot(least) - rhs):
+        return closed
+    return least
+
+
+def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.ndarray, int]:
+    """The cascaded generalized inverse's rounds (module docs) on ``problem`` with the
+    diagonal weights ``weights`` (``(n,)``, positive).
+
+    Parameters
+    ----------
+    problem : AllocationProblem
+        Read only; its ``demand_weights`` weigh the least-squares rounds.
+    weights : ndarray, shape (n,)
+        Positive, finite (not checked here: the allocators validate them).
+
+    Returns
+    -------
+    tau : ndarray, shape (n,)
+        Within ``[lower, upper]`` exactly (clipped entries sit on their bound, dead ones
+        at their value).
+    rounds : int
+        Pseudoinverse solves, ``1 <= rounds <= n`` (0 when every actuator is dead).
+    """
+    A, b, lower, upper = problem.A, problem.b, problem.lower, problem.upper
+    inverse = 1.0 / weights
+    tau = np.zeros(problem.n)
+    if problem.any_fixed:
+        dead = problem.fixed
+        free = ~dead
+        inverse = np.where(free, inverse, 0.0)
+        tau[dead] = lower[dead]
+    else:
+        free = np.ones(problem.n, dtype=bool)
+    rounds = 0
+    demand = b
+    while True:
+        if not free.all():
+            if not free.any():
+                break
+            held = ~free
+            demand = b - A[:, held].dot(tau[held])
+        rounds += 1
+        step = _free_solve(A, demand, inverse, problem.demand_weights)
+        candidate = np.where(free, step, tau)
+        below, above = candidate < lower, candidate > upper
+        out = below | above
+        if not out.any():
+            tau = candidate
+            break
+        tau = np.minimum(np.maximum(candidate, lower), upper)
+        free &= ~out
+        inverse = np.where(free, inverse, 0.0)
+    return tau, rounds
+
+
+class CascadedGeneralizedInverse(Allocator):
+    """``cgi``: the cascaded generalized inverse / redistributed pseudoinverse (module docs).
+
+    Parameters
+    ----------
+    weights : array_like, shape (n,), optional
+        Positive, finite diagonal of ``W``; they fix ``n`` (:meth:`allocate` on a problem
+        of another size raises ValueError). Default, per problem: its actuator set's
+        ``tie_break_cost`` (as ``wpi``: round 1 is then the unbounded optimum of the
+        problem's own cost).
+
+    Status: SUBOPTIMAL when the demand is met, SATURATED otherwise (bounds always kept);
+    ``info``: ``solver``, ``weights``, ``rounds`` (pseudoinverse solves, at most ``n``).
+    """
+
+    name = "cgi"
+    tags = AllocatorTags(exact=False, respects_bounds=True)
+
+    def __init__(self, weights=None) -> None:
+        from ..wpi import validate_weights  # allocation.wpi imports this module lazily
+
+        self.weights = None if weights is None else validate_weights(weights, np.size(weights))
+        if self.weights is not None and self.weights.ndim != 1:
+            raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
+
+    def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
+        """The weights used on ``problem`` (ValueError if fixed ``weights`` do not fit)."""
+        actuators = problem.actuators if isinstance(problem, AllocationProblem) else problem
+        if self.weights is not None:
+            if self.weights.shape != (actuators.n,):
+                raise ValueError(f"weights have {self.weights.size} entries, problem has "
+                                 f"{actuators.n} actuators")
+            return self.weights
+        return actuators.tie_break_cost
+
+    def _validate(self, problem: AllocationProblem) -> None:
+        self.weights_for(problem)
+
+    def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        weights = self.weights_for(problem)
+        tau, rounds = redistribute(problem, weights)
+        return saturated_outcome(problem, tau,
+                                 {"solver": self.name, "weights": weights, "rounds": rounds})
