@@ -17,7 +17,24 @@ from functools import cache
 import numpy as np
 import pytest
 
-from models import load_params, simulate
+from allocation import make_allocator
+from models import (
+    Controller,
+    DivergenceError,
+    Plant,
+    SingularityError,
+    ThrusterModel,
+    UvmsModel,
+    WorkspaceError,
+    compute_dynamics,
+    compute_kinematics,
+    kernels,
+    load_params,
+    simulate,
+)
+from models.controller import reference_demand
+from models.model import reference_dynamics, reference_kinematics
+from models.plant import reference_check, reference_measure, reference_step
 
 # Recorded from the code of commit 56b99e7 (deterministic: two fresh processes agreed bit
 # for bit). Rows are the samples T // 2 and T - 2 of each series.
@@ -297,6 +314,9 @@ SERIES = ("q_u", "qd_u", "tau", "tau_applied", "thruster_commands", "valve_measu
 # it over 30 000 steps without amplifying it much (stable, damped). The vanishing joint
 # torques of `qp` (tie-break dust, 1e-8 N m) are judged against the largest effort.
 RTOL = 1e-9
+_P = load_params()
+# The tilt-rate limit per plant step (rad).
+RATE_STEP = math.radians(_P["thrusters.max_tilt_rate_deg_per_s"]) * _P["simulation.plant_step"]
 
 
 @cache
@@ -347,4 +367,218 @@ def test_short_runs_use_the_thrusters_vertical_path():
         assert np.abs(commands[:, 4:]).max() > math.radians(80), name
         assert np.any(commands[:, :4] < 0.0), name
         step = np.abs(np.diff(commands[:, 4:], axis=0))
-        assert np.count_nonzero(step > math.radians(120.0) * 0.001) > 100, name
+        assert np.count_nonzero(step > RATE_STEP) > 100, name
+
+
+# -- the compiled kernels against their Python references ----------------------------------
+
+MODEL = UvmsModel.from_params()
+RNG = np.random.default_rng(2024)
+# Configurations around the valve turn, as in test_models_kinematics.
+SAMPLES = [np.array([RNG.uniform(-0.03, 0.03), RNG.uniform(-0.05, 0.0), RNG.uniform(-0.1, 0.3),
+                     math.radians(RNG.uniform(45.0, 135.0))]) for _ in range(6)]
+
+
+@pytest.mark.parametrize("q_u", SAMPLES)
+def test_compiled_kinematics_and_dynamics_match_the_reference(q_u):
+    data = MODEL.create_data()
+    compute_kinematics(MODEL, data, q_u)
+    compute_dynamics(MODEL, data)
+    reference = reference_kinematics(MODEL, q_u)
+    # The same formulas in the same order: the kinematics agree bit for bit.
+    for name in ("q_all", "Gamma", "Lambda"):
+        np.testing.assert_array_equal(getattr(data, name), reference[name], err_msg=name)
+    assert data.closure == reference["closure"]
+    # K and the products M_u, D_u sum in another order than numpy's matmul.
+    np.testing.assert_allclose(data.K, reference["K"], rtol=0, atol=1e-15)
+    M_u, D_u = reference_dynamics(MODEL, reference["K"])
+    np.testing.assert_allclose(data.M_u, M_u, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(data.D_u, D_u, rtol=1e-14, atol=1e-15)
+    np.testing.assert_array_equal(data.M_u, data.M_u.T)
+
+
+def _plant(seed: int, overrides: dict | None = None) -> Plant:
+    params = load_params(overrides=overrides or {})
+    plant = Plant(UvmsModel.from_params(params), np.random.default_rng(seed))
+    plant.reset(SAMPLES[seed % len(SAMPLES)], RNG.normal(scale=0.05, size=4))
+    plant.joint_torque[:] = RNG.normal(scale=0.5, size=6)
+    return plant
+
+
+def _plant_state(plant: Plant) -> dict[str, np.ndarray]:
+    return {"q": plant.q.copy(), "qd": plant.qd.copy(), "held": plant.thruster_state.copy(),
+            "applied": plant.applied.copy(), "joint": plant.joint_torque.copy()}
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("with_commands", [False, True])
+def test_compiled_plant_step_and_measurement_match_the_reference(seed, with_commands):
+    overrides = SHORT if seed % 2 else {}  # buoyancy offset, rust, current on odd seeds
+    compiled, reference = _plant(seed, overrides), _plant(seed, overrides)
+    reference.state[:] = compiled.state  # the same state, drawn once
+    tau = RNG.normal(scale=[5, 5, 0, 0, 0, 1, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5])
+    commands = (np.r_[RNG.uniform(-60, 60, 4), RNG.uniform(-2, 2, 4)] if with_commands
+                else None)
+    for plant in (compiled, reference):
+        plant.update(0.0)
+    measured = compiled.measure()
+    expected = reference_measure(reference)
+    np.testing.assert_allclose(measured[0], expected[0], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(measured[1], expected[1])
+    got = compiled.step(tau, commands)
+    want = reference_step(reference, tau, commands)
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+    for name, value in _plant_state(reference).items():
+        np.testing.assert_allclose(_plant_state(compiled)[name], value, rtol=1e-12,
+                                   atol=1e-14, err_msg=name)
+    # The measurement after a step (stale q_all, new state and load) as the reference.
+    np.testing.assert_allclose(compiled.measure()[0], reference_measure(reference)[0],
+                               rtol=0, atol=1e-14)
+
+
+def test_compiled_thrusters_match_the_scalar_reference():
+    thrusters = ThrusterModel(load_params(overrides={"thrusters.buoyancy_offset": 20.0}))
+    rng = np.random.default_rng(3)
+    for with_commands in (False, True):
+        wrench = rng.normal(scale=[30, 30, 10, 2, 2, 3])
+        commands = np.r_[rng.uniform(-60, 60, 4), rng.uniform(-2, 2, 4)]
+        previous = rng.uniform(-1, 1, 8)
+        gain = rng.uniform(0.9, 1.1, 4)
+        expected = thrusters.realize(wrench.tolist(), commands.tolist() if with_commands else None,
+                                     previous.tolist(), 0.01, tuple(gain))
+        held, out_commands, out_wrench = previous.copy(), np.zeros(8), np.zeros(6)
+        kernels.realize(thrusters.kernel_constants, wrench, commands, with_commands, held, 0.01,
+                        gain, out_commands, out_wrench)
+        for got, want in zip((out_commands, held, out_wrench), expected, strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("q_u", SAMPLES[:3])
+def test_compiled_demand_matches_the_reference(q_u):
+    params = load_params()
+    controller = Controller(UvmsModel.from_params(params), make_allocator("wpi"), 1)
+    state = (q_u, RNG.normal(scale=0.05, size=4), q_u + RNG.normal(scale=0.01, size=4),
+             RNG.normal(scale=0.05, size=4), RNG.normal(scale=0.1, size=4))
+    u = controller.demand(*state)
+    Gamma = controller.data.Gamma.copy()
+    expected = reference_demand(controller, *state)
+    np.testing.assert_allclose(u, expected, rtol=1e-13, atol=1e-15)
+    np.testing.assert_array_equal(Gamma, controller.data.Gamma)
+    # Lists and integers are converted, not refused.
+    np.testing.assert_array_equal(controller.demand(*(list(a) for a in state)), u)
+    assert controller.demand([0, 0, 0, 1], [0] * 4, [0, 0, 0, 1], [0] * 4, [0] * 4).shape == (4,)
+
+
+def test_cholesky_fallback_is_the_general_solve():
+    compiled, reference = _plant(0), _plant(0)
+    reference.state[:] = compiled.state
+    tau = np.linspace(-1.0, 1.0, 12)
+    for plant in (compiled, reference):
+        plant.update(0.0)
+        plant.data.M_u[:] = np.diag([-1.0, 2.0, 3.0, 4.0])  # not positive definite
+    compiled.step(tau)
+    reference_step(reference, tau)
+    np.testing.assert_allclose(compiled.qd, reference.qd, rtol=1e-13)
+    np.testing.assert_allclose(compiled.q, reference.q, rtol=1e-13)
+
+
+# -- bad input: the compiled path raises what the reference raises --------------------------
+
+def _message(call) -> tuple[type, str]:
+    with pytest.raises(ValueError) as caught:
+        call()
+    return type(caught.value), str(caught.value)
+
+
+def _singular_configuration() -> np.ndarray:
+    """The working wrist at full reach (q2 = 0), as in test_models_kinematics."""
+    l1, l2, l3 = MODEL.link_lengths[0]
+    qV = math.radians(90)
+    target = MODEL.tool_targets(qV)[0]
+    wrist = np.array(target[:2]) - l3 * np.array([math.cos(target[2]), math.sin(target[2])])
+    x, y = wrist - (l1 + l2) * np.array([1.0, 0.0]) - np.array(MODEL.base[0])
+    return np.array([x, y, 0.0, qV])
+
+
+BAD_CONFIGURATIONS = {
+    "non-finite": (np.array([np.nan, 0.0, 0.0, 1.0]), WorkspaceError),
+    "infinite": (np.array([0.0, np.inf, 0.0, 1.0]), WorkspaceError),
+    "outside": (np.array([-1.0, 0.0, 0.0, math.radians(45)]), WorkspaceError),
+    "clamping outside": (np.array([-0.1, 0.4, 0.0, math.radians(90)]), WorkspaceError),
+    "singular": (_singular_configuration(), SingularityError),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CONFIGURATIONS))
+def test_bad_configurations_raise_the_reference_error(case):
+    q_u, error = BAD_CONFIGURATIONS[case]
+    expected = _message(lambda: reference_kinematics(MODEL, q_u, 2.5))
+    assert expected[0] is error
+    assert expected[1].startswith("clamping arm") == (case == "clamping outside")
+    data = MODEL.create_data()
+    assert _message(lambda: compute_kinematics(MODEL, data, q_u, time=2.5)) == expected
+    controller = Controller(MODEL, make_allocator("wpi"), 1)
+    zeros = np.zeros(4)
+    assert _message(lambda: controller.demand(q_u, zeros, zeros, zeros, zeros, 2.5)) == expected
+    # The plant (its own perturbed geometry) wraps it in a DivergenceError naming the time.
+    plant = Plant(MODEL, np.random.default_rng(0))
+    plant.reset(q_u)
+    kind, message = _message(lambda: plant.update(2.5))
+    assert kind is DivergenceError
+    on_plant = _message(lambda: reference_kinematics(plant.model, q_u, 2.5))
+    assert message == f"run diverged at t = 2.5000 s: {on_plant[1]}"
+
+
+def test_wrong_shapes_raise_value_errors():
+    controller = Controller(MODEL, make_allocator("wpi"), 1)
+    zeros = np.zeros(4)
+    with pytest.raises(ValueError, match=r"shape \(4,\).*q \(3,\)"):
+        controller.demand(np.zeros(3), zeros, zeros, zeros, zeros)
+    with pytest.raises(ValueError, match=r"shape \(4,\).*qdd_d \(5,\)"):
+        controller.demand(zeros, zeros, zeros, zeros, np.zeros(5))
+    plant = Plant(MODEL, np.random.default_rng(0))
+    plant.reset(SAMPLES[0])
+    plant.update(0.0)
+    with pytest.raises(ValueError, match=r"tau must have shape \(12,\)"):
+        plant.step(np.zeros(11))
+    with pytest.raises(ValueError, match=r"commands shape \(8,\)"):
+        plant.step(np.zeros(12), np.zeros(7))
+    with pytest.raises(ValueError, match=r"desired must have shape \(4,\)"):
+        plant.check(np.zeros(3), 0.0, 0.2, 0.5)
+    # A list tau is converted; the state moved and stays finite.
+    before = plant.q.copy()
+    plant.step([0.0] * 12)
+    assert np.all(np.isfinite(plant.q)) and np.any(plant.q != before)
+
+
+@pytest.mark.parametrize("case", ["fine", "non-finite", "position", "angle"])
+def test_divergence_check_raises_the_reference_message(case):
+    plant = Plant(MODEL, np.random.default_rng(0))
+    plant.reset(SAMPLES[0])
+    desired = SAMPLES[0].copy()
+    if case == "non-finite":
+        plant.qd[1] = np.nan
+    elif case == "position":
+        desired[1] += 0.25
+    elif case == "angle":
+        desired[3] -= 0.6
+    arguments = (desired, 1.5, 0.2, 0.5)
+    if case == "fine":
+        plant.check(*arguments)
+        reference_check(plant, *arguments)
+        return
+    expected = _message(lambda: reference_check(plant, *arguments))
+    assert expected[0] is DivergenceError and "t = 1.5000 s" in expected[1]
+    assert _message(lambda: plant.check(*arguments)) == expected
+
+
+def test_kernels_are_compiled_once_when_a_model_is_made():
+    """No run compiles in its loop: each kernel has its one signature, and another
+    argument type is refused rather than compiled."""
+    UvmsModel.from_params()
+    for kernel in kernels.SIGNATURES:
+        assert len(kernel.signatures) == 1, kernel
+    with pytest.raises(TypeError):
+        kernels.kinematics(MODEL.kernel_constants, np.zeros(kernels.D_SIZE, dtype=np.int64),
+                           0.0, 0.0, 0.0, 1.0)
+    assert all(len(kernel.signatures) == 1 for kernel in kernels.SIGNATURES)
