@@ -6,7 +6,9 @@ error (largest over the run, and final) and its change against ``fixed``; the la
 torque of each joint and its change; the largest thrust (``Fx``, ``Fy``, ``Mz`` and
 per thruster) and its change; the range of the weights. With ``--plots DIR``, PNG
 figures like the paper's Figs. 11-15. Wall-time targets of a 60 s run: under 10 s
-with ``fixed`` and under 30 s with ``taguchi``.
+with ``fixed`` and under 30 s with ``taguchi``; every run's wall time is split into its
+allocator calls and the rest (model, controller, plant, recording), and with ``qp`` the
+whole run may take at most twice its allocator calls (issue 10).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from .sweep import run_tasks
 
 TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
 """Wall-time targets of a 60 s run (s)."""
+ALLOCATOR_SHARE_TARGETS = {"qp": 2.0}
+"""Targets of a run's wall time over the sum of its allocator calls (same run)."""
 JOINTS = ("W1", "W2", "W3", "C1", "C2", "C3")
 VEHICLE = ("Fx", "Fy", "Mz")
 WEIGHT_NAMES = ("w_x", "w_y", "w_z", "w_phi", "w_theta", "w_psi",
@@ -60,7 +64,8 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``summary`` (:func:`models.summarize`'s, plus the run's ``wall_time_s``),
+        ``summary`` (:func:`models.summarize`'s, plus the run's ``wall_time_s`` and
+        ``allocator_time_s``, the sum of its allocator calls' ``solve_time``),
         ``status_counts`` (allocations per status, nonzero ones),
         ``weights_min`` / ``weights_max`` (per weight, or None), ``max_abs_thruster_N``
         (per thruster) and ``series``: every ``plot_every``-th sample of ``time``,
@@ -72,10 +77,12 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
     result = simulate(task.allocator, duration=task.duration, seed=task.seed, params=params,
                       search_period=task.search_period)
     keep = slice(None, None, task.plot_every)
+    summary = dict(result.summary)
+    summary.setdefault("allocator_time_s", float(np.sum(result.alloc_time)))
     weights = result.weights
     has_weights = weights is not None and np.isfinite(weights).all()
     return {
-        "summary": dict(result.summary),
+        "summary": summary,
         "status_counts": {status: int(count) for status, count in result.status_counts.items()
                           if count},
         "weights_min": weights.min(axis=0).tolist() if has_weights else None,
@@ -130,7 +137,8 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
         ``allocators``: name -> ``summary`` (of the first scenario and seed, the paper's
         run), ``status_counts``, ``weights_min``, ``weights_max``, ``max_abs_thruster_N``,
         and ``runs``: every run's scenario, seed, summary and status counts. ``targets``:
-        the wall-time targets.
+        the wall-time targets; ``share_targets``: the targets of wall time over allocator
+        time (:data:`ALLOCATOR_SHARE_TARGETS`), with the ratio measured.
     series : dict
         Allocator name -> time series of the first scenario and seed (for the plots).
     """
@@ -157,8 +165,25 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
             projected = wall * 60.0 / allocators[name]["summary"]["duration_s"]
             targets[name] = {"target_s": limit, "projected_60s_s": projected,
                              "met": projected < limit}
+    share_targets = {}
+    for name, limit in ALLOCATOR_SHARE_TARGETS.items():
+        if name in allocators:
+            summary = allocators[name]["summary"]
+            allocator_s, _, ratio = time_split(summary)
+            share_targets[name] = {"target": limit, "ratio": ratio, "allocator_s": allocator_s,
+                                   "wall_s": summary["wall_time_s"], "met": ratio <= limit}
     return {"scenario": first[0], "seed": first[1], "allocators": allocators,
-            "targets": targets}, series
+            "targets": targets, "share_targets": share_targets}, series
+
+
+def time_split(summary: dict[str, Any]) -> tuple[float, float, float]:
+    """``(allocator s, rest s, wall / allocator)`` of a run's summary: its allocator calls
+    (``allocator_time_s``), everything else in its wall time, and their ratio (NaN when
+    no allocator time was recorded)."""
+    wall = float(summary["wall_time_s"])
+    allocator = float(summary.get("allocator_time_s", float("nan")))
+    ratio = wall / allocator if allocator > 0 else float("nan")
+    return allocator, wall - allocator, ratio
 
 
 def print_valve(report: dict[str, Any]) -> None:
@@ -190,10 +215,11 @@ def print_valve(report: dict[str, Any]) -> None:
                            [[w, *(e[end][i] for e in weighted.values()
                                   for end in ("weights_min", "weights_max"))]
                             for i, w in enumerate(WEIGHT_NAMES)]))
-    print("\nrun")
-    print(format_table(["allocator", "wall s", "alloc med us", "search med us",
-                        "sum tau_j^2 dt", "closure", *STATUS_HEADERS],
-                       [[name, s["wall_time_s"], 1e6 * s["alloc_time_median_s"],
+    print("\nrun (wall time = allocator calls + rest: model, controller, plant, recording)")
+    print(format_table(["allocator", "wall s", "alloc s", "rest s", "wall/alloc",
+                        "alloc med us", "search med us", "sum tau_j^2 dt", "closure",
+                        *STATUS_HEADERS],
+                       [[name, s["wall_time_s"], *time_split(s), 1e6 * s["alloc_time_median_s"],
                          1e6 * s["alloc_time_search_median_s"], s["joint_torque_sq_sum"],
                          s["max_constraint_violation"],
                          *status_columns(report["allocators"][name]["status_counts"])]
@@ -202,17 +228,22 @@ def print_valve(report: dict[str, Any]) -> None:
         print(f"target {name}: 60 s run under {target['target_s']:g} s: "
               f"{target['projected_60s_s']:.2f} s ({'met' if target['met'] else 'MISSED'}; "
               "measured with the sweep's other runs in parallel)")
+    for name, target in report.get("share_targets", {}).items():
+        print(f"target {name}: wall time at most {target['target']:g}x its allocator calls: "
+              f"{target['ratio']:.2f}x ({target['allocator_s']:.2f} s of {target['wall_s']:.2f} s; "
+              f"{'met' if target['met'] else 'MISSED'}; ratio within the run)")
     if any(len(entry["runs"]) > 1 for entry in report["allocators"].values()):
         print("\nsweep, every scenario and seed")
         print(format_table(["allocator", "scenario", "seed", "max err deg", "final err deg",
-                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N",
-                            *STATUS_HEADERS],
+                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "wall s",
+                            "alloc s", "rest s", "wall/alloc", *STATUS_HEADERS],
                            [[name, run["scenario"], run["seed"],
                              run["summary"]["max_valve_error_deg"],
                              run["summary"]["final_valve_error_deg"],
                              run["summary"]["max_abs_joint_tau"],
                              run["summary"]["joint_torque_sq_sum"],
                              run["summary"]["max_abs_thrust_N"],
+                             run["summary"]["wall_time_s"], *time_split(run["summary"]),
                              *status_columns(run["status_counts"])]
                             for name, entry in report["allocators"].items()
                             for run in entry["runs"]]))
