@@ -535,6 +535,89 @@ def plant_check(state, desired, limit_position, limit_angle):
         return 3
     return 0
 
+
+@njit(**_KW)
+def _path_direction(k, d, q, out):
+    """``dq_u/dqV = H^-1 e4 / (e4^T H^-1 e4)``, ``H = Gamma^T Gamma``, at ``q`` (4) into
+    ``out`` (models.trajectory.path_direction). Returns 0, a negative kinematics code, or
+    1 when ``H`` is not positive definite."""
+    code = _kinematics(k, d, q[0], q[1], q[2], q[3])
+    if code < 0.0:
+        return code
+    H = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            total = 0.0
+            for r in range(12):
+                total += d[D_GAMMA + 4 * r + i] * d[D_GAMMA + 4 * r + j]
+            H[i, j] = total
+    # Cholesky of H, then H x = e4 by two triangular solves.
+    low = np.zeros((4, 4))
+    for j in range(4):
+        pivot = H[j, j]
+        for m in range(j):
+            pivot -= low[j, m] * low[j, m]
+        if not pivot > 0.0:
+            return 1.0
+        root = math.sqrt(pivot)
+        low[j, j] = root
+        for i in range(j + 1, 4):
+            value = H[i, j]
+            for m in range(j):
+                value -= low[i, m] * low[j, m]
+            low[i, j] = value / root
+    for i in range(4):
+        value = 1.0 if i == 3 else 0.0
+        for m in range(i):
+            value -= low[i, m] * out[m]
+        out[i] = value / low[i, i]
+    for i in range(3, -1, -1):
+        value = out[i]
+        for m in range(i + 1, 4):
+            value -= low[m, i] * out[m]
+        out[i] = value / low[i, i]
+    last = out[3]
+    for i in range(4):
+        out[i] = out[i] / last
+    return 0.0
+
+
+@njit(**_KW)
+def minimum_norm_path(k, d, q_start, turn, path):
+    """RK4 of the minimum-norm path over the valve angle (models.trajectory
+    .minimum_norm_path): ``path`` (steps + 1, 4) receives the points from ``q_start`` (4)
+    over ``turn`` (rad). Returns 0, or the failing step's index plus 1, negated (the
+    caller reruns the reference to raise its error)."""
+    steps = path.shape[0] - 1
+    if k.shape[0] != C_SIZE or d.shape[0] != D_SIZE or q_start.shape[0] != 4 or steps < 1:
+        return -1
+    h = turn / steps
+    q = np.empty(4)
+    stage = np.empty(4)
+    k1, k2, k3, k4 = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    for i in range(4):
+        q[i] = q_start[i]
+        path[0, i] = q[i]
+    for n in range(steps):
+        if _path_direction(k, d, q, k1) != 0.0:
+            return -(n + 1)
+        for i in range(4):
+            stage[i] = q[i] + 0.5 * h * k1[i]
+        if _path_direction(k, d, stage, k2) != 0.0:
+            return -(n + 1)
+        for i in range(4):
+            stage[i] = q[i] + 0.5 * h * k2[i]
+        if _path_direction(k, d, stage, k3) != 0.0:
+            return -(n + 1)
+        for i in range(4):
+            stage[i] = q[i] + h * k3[i]
+        if _path_direction(k, d, stage, k4) != 0.0:
+            return -(n + 1)
+        for i in range(4):
+            q[i] = q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            path[n + 1, i] = q[i]
+    return 0
+
 # The signature of every kernel: compiled (or loaded from the disk cache) by load().
 SIGNATURES = {
     kinematics: _F8(_RO, _RW, _F8, _F8, _F8, _F8),
@@ -545,6 +628,7 @@ SIGNATURES = {
     realize: types.void(_RO, _RO, _RO, types.boolean, _RW, _F8, _RO, _RW, _RW),
     plant_step: types.int64(_RO, _RO, _RW, _RW, _RO, _RO, types.boolean),
     plant_check: types.int64(_RO, _RO, _F8, _F8),
+    minimum_norm_path: types.int64(_RO, _RW, _RO, _F8, types.Array(_F8, 2, "C")),
 }
 
 _loaded = False

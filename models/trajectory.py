@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from . import kernels
 from .errors import ConfigurationError, ModelError
 from .model import UvmsData, UvmsModel, compute_kinematics
 
@@ -33,7 +34,9 @@ def path_direction(model: UvmsModel, data: UvmsData, q_u: np.ndarray) -> np.ndar
 
 def minimum_norm_path(model: UvmsModel, q_start: np.ndarray, turn: float,
                       steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """RK4 integration of the minimum-norm path over the valve angle.
+    """RK4 integration of the minimum-norm path over the valve angle (compiled:
+    :func:`models.kernels.minimum_norm_path`; :func:`reference_minimum_norm_path` is the
+    same in numpy and raises its errors).
 
     Parameters
     ----------
@@ -47,7 +50,28 @@ def minimum_norm_path(model: UvmsModel, q_start: np.ndarray, turn: float,
     Returns
     -------
     valve, q : ndarray, shapes (steps + 1,) and (steps + 1, 4)
+
+    Raises
+    ------
+    WorkspaceError, SingularityError
+        Naming the valve angle where the path leaves the workspace.
     """
+    steps = int(steps)
+    q_start = np.array(q_start, dtype=float).ravel()
+    if steps < 1 or q_start.shape != (4,):
+        raise ValueError(f"minimum_norm_path needs steps >= 1 and q_start of shape (4,), got "
+                         f"{steps} and {q_start.shape}")
+    path = np.empty((steps + 1, 4))
+    code = kernels.minimum_norm_path(model.kernel_constants, model.create_data().buffer,
+                                     q_start, float(turn), path)
+    if code != 0:  # the reference raises the error with its message
+        return reference_minimum_norm_path(model, q_start, turn, steps)
+    return path[:, 3].copy(), path
+
+
+def reference_minimum_norm_path(model: UvmsModel, q_start: np.ndarray, turn: float,
+                                steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`minimum_norm_path` in numpy, one :func:`path_direction` per RK4 stage."""
     data = model.create_data()
     h = turn / steps
     q = np.array(q_start, dtype=float)

@@ -35,6 +35,7 @@ from models import (
 from models.controller import reference_demand
 from models.model import reference_dynamics, reference_kinematics
 from models.plant import reference_check, reference_measure, reference_step
+from models.trajectory import minimum_norm_path, reference_minimum_norm_path
 
 # Recorded from the code of commit 56b99e7 (deterministic: two fresh processes agreed bit
 # for bit). Rows are the samples T // 2 and T - 2 of each series.
@@ -582,3 +583,17 @@ def test_kernels_are_compiled_once_when_a_model_is_made():
         kernels.kinematics(MODEL.kernel_constants, np.zeros(kernels.D_SIZE, dtype=np.int64),
                            0.0, 0.0, 0.0, 1.0)
     assert all(len(kernel.signatures) == 1 for kernel in kernels.SIGNATURES)
+
+
+def test_compiled_minimum_norm_path_matches_the_reference():
+    start = np.array([0.0, 0.0, 0.0, math.radians(45.0)])
+    valve, path = minimum_norm_path(MODEL, start, math.radians(90.0), 90)
+    expected_valve, expected = reference_minimum_norm_path(MODEL, start, math.radians(90.0), 90)
+    np.testing.assert_allclose(path, expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(valve, expected_valve, rtol=0, atol=1e-14)
+    # Outside the workspace: the reference's error, naming the valve angle.
+    far = load_params(overrides={"geometry.valve_centre": [1.55, 0.0]})
+    model = UvmsModel.from_params(far)
+    expected_error = _message(lambda: reference_minimum_norm_path(model, start, 1.0, 10))
+    assert expected_error[0] is WorkspaceError and "qV = 45.000 deg" in expected_error[1]
+    assert _message(lambda: minimum_norm_path(model, start, 1.0, 10)) == expected_error
