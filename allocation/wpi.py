@@ -8,6 +8,12 @@ is the minimiser of ``tau^T W tau`` subject to ``A tau = b`` (paper, Eq. 19). A 
 ``w_i`` gives a smaller ``|tau_i|``; only ratios of weights matter. Bounds are ignored:
 a result outside them is reported as ``Status.BOUNDS_VIOLATED``, never as a success.
 
+Option ``saturate`` (``wpi`` and ``taguchi``; :func:`saturated_outcome`): None keeps the
+rule bound-blind (the paper's); ``"clip"`` clips its ``tau`` to the bounds (PX4's
+pseudoinverse with clipping); ``"redistribute"`` runs the cascaded generalized
+inverse's rounds (:func:`allocation.realtime.cgi.redistribute`) with the same weights.
+Both keep the bounds and report SATURATED when the demand is then missed.
+
 Default weights (no vehicle is known here): the actuator set's
 :attr:`~allocation.problem.ActuatorSet.tie_break_cost`, i.e. ``cost`` where it is
 positive, ``1e-9 * max(cost)`` where it is zero, 1 everywhere if every cost is zero.
@@ -23,6 +29,7 @@ from scipy.linalg import lapack
 
 from .base import Allocator, AllocatorTags, Outcome, demand_met, norms
 from .problem import ActuatorSet, AllocationProblem
+from .realtime.cgi import bounded_outcome, redistribute
 from .result import Status
 
 
@@ -42,6 +49,18 @@ def validate_weights(weights, n: int, name: str = "weights") -> np.ndarray:
     if np.any(array <= 0):
         raise ValueError(f"{name} must be > 0, got {array[array <= 0][:3]}")
     return array
+
+
+#: The values of the ``saturate`` option of ``wpi`` and ``taguchi``.
+SATURATE_MODES = (None, "clip", "redistribute")
+
+
+def validate_saturate(saturate) -> str | None:
+    """``saturate`` if it is one of :data:`SATURATE_MODES`, else ValueError naming it."""
+    if saturate is not None and not (isinstance(saturate, str)
+                                     and saturate in SATURATE_MODES):
+        raise ValueError(f"saturate must be None, 'clip' or 'redistribute', got {saturate!r}")
+    return saturate
 
 
 def weighted_pseudoinverse(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -139,20 +158,38 @@ class WeightedPseudoinverse(Allocator):
         if every cost is zero), so that the default rule is the unbounded optimum of the
         problem's own cost, whatever its size.
 
+    saturate : {None, "clip", "redistribute"}, default None
+        None: the rule as it is, bound-blind (the paper's). ``"clip"``: its ``tau``
+        clipped to the bounds (PX4's pseudoinverse with clipping). ``"redistribute"``:
+        the cascaded generalized inverse's rounds with these weights (the actuators
+        that leave their bounds fixed there, the rest re-solved; ``cgi``). With either,
+        the instance's ``tags.respects_bounds`` is True.
+
     Status: SUBOPTIMAL when the demand is met within the bounds (the rule proves no
     optimality under bounds); BOUNDS_VIOLATED when the demand is met but ``tau`` leaves
     the bounds (the rule does not see them; assigned by the base class); INFEASIBLE when
     ``b`` is outside the range of ``A`` (``tau`` is then the weighted least-squares
-    solution, which may also leave the bounds).
+    solution, which may also leave the bounds). With ``saturate``: SUBOPTIMAL when the
+    saturated ``tau`` still meets the demand, SATURATED otherwise (never INFEASIBLE:
+    neither mode proves a demand unreachable); ``info`` adds ``saturate`` and
+    ``rounds`` (pseudoinverse solves: 1 for ``"clip"``).
+
+    Raises
+    ------
+    ValueError
+        At construction, naming ``weights`` or ``saturate`` when not valid.
     """
 
     name = "wpi"
     tags = AllocatorTags(respects_bounds=False)
 
-    def __init__(self, weights=None) -> None:
+    def __init__(self, weights=None, saturate: str | None = None) -> None:
         self.weights = None if weights is None else validate_weights(weights, np.size(weights))
         if self.weights is not None and self.weights.ndim != 1:
             raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
+        self.saturate = validate_saturate(saturate)
+        if self.saturate is not None:  # per instance: this one keeps the bounds
+            self.tags = AllocatorTags(respects_bounds=True)
 
     def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
         """The weights used on ``problem`` (or on any problem of this actuator set).
@@ -175,7 +212,28 @@ class WeightedPseudoinverse(Allocator):
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         weights = self.weights_for(problem)
-        return pseudoinverse_outcome(problem, weights, {"solver": self.name, "weights": weights})
+        info = {"solver": self.name, "weights": weights}
+        if self.saturate is None:
+            return pseudoinverse_outcome(problem, weights, info)
+        return saturated_outcome(problem, weights, info, self.saturate)
+
+
+def saturated_outcome(problem: AllocationProblem, weights: np.ndarray, info: dict,
+                      saturate: str, tau: np.ndarray | None = None) -> Outcome:
+    """The weighted pseudoinverse of ``weights`` kept within the bounds by ``saturate``:
+    ``"clip"`` clips the rule's answer (:func:`pseudoinverse_outcome`'s; ``tau`` when the
+    caller computed it), ``"redistribute"`` runs the cascaded generalized inverse's
+    rounds (:func:`allocation.realtime.cgi.redistribute`). SUBOPTIMAL when the result
+    meets the demand, SATURATED otherwise; ``info`` gains ``saturate`` and ``rounds``."""
+    if saturate == "clip":
+        tau = np.minimum(np.maximum(pseudoinverse_outcome(problem, weights, {}, tau).tau,
+                                    problem.lower), problem.upper)
+        rounds = 1
+    else:
+        tau, rounds = redistribute(problem, weights)
+    info["saturate"] = saturate
+    info["rounds"] = rounds
+    return bounded_outcome(problem, tau, info)
 
 
 def weighted_pseudoinverse_nullspace(A: np.ndarray, b: np.ndarray,

@@ -30,6 +30,8 @@ from allocation.wpi import (
     dead_held,
     pseudoinverse_outcome,
     restore_dead,
+    saturated_outcome,
+    validate_saturate,
     validate_weights,
     weighted_pseudoinverse,
 )
@@ -139,6 +141,15 @@ class TaguchiAllocator(Allocator):
         whichever has the least ``y`` among those and every experiment of the rounds;
         round 1's all-I experiment is the start weights scaled (when all widths are
         equal), so this is never worse than the start weights in ``y``.
+    saturate : {None, "clip", "redistribute"}, default None
+        How the applied weights' ``tau`` meets the bounds, in :meth:`allocate` and
+        :meth:`reallocate` alike (the search itself is unchanged). None (the paper's):
+        not at all, bound-blind. ``"clip"``: the pseudoinverse's ``tau`` clipped to the
+        bounds. ``"redistribute"``: the cascaded generalized inverse's rounds with the
+        applied weights (:func:`allocation.realtime.cgi.redistribute`: the actuators
+        that leave their bounds fixed there, the rest re-solved). With either, the
+        instance's ``tags.respects_bounds`` is True, and the status is SUBOPTIMAL or
+        SATURATED (never INFEASIBLE); ``info["y"]`` is then of the saturated ``tau``.
 
     Raises
     ------
@@ -147,7 +158,7 @@ class TaguchiAllocator(Allocator):
         or ``s_scale`` outside (0, 1), unknown ``array``, ``array`` with fewer columns
         than ``initial_weights`` or the largest ``counted`` index needs, a ``counted``
         index beyond ``initial_weights``, ``iterations`` < 1, a bad ``reset``,
-        ``objective``, ``penalty``, ``deadline`` or ``counted``. At :meth:`allocate`
+        ``objective``, ``penalty``, ``deadline``, ``counted`` or ``saturate``. At :meth:`allocate`
         and :meth:`reallocate` (:meth:`_validate`, never as status FAILED), naming the
         option, what depends on the problem: ``initial_weights`` of another length than
         its ``n``, a ``counted`` index >= ``n``, a fixed ``array`` with fewer than ``n``
@@ -177,7 +188,8 @@ class TaguchiAllocator(Allocator):
                  counted: Sequence[int] | str | None = None, reset: bool | str = True,
                  deadline: float | None = None, objective: str = "paper",
                  penalty: float | None = None, initial_weights=None,
-                 return_best: bool = False, engine: str = "auto") -> None:
+                 return_best: bool = False, engine: str = "auto",
+                 saturate: str | None = None) -> None:
         self._plans: dict[int, _Plan] = {}
         # Per actuator count: the last determination's applied weights and final widths.
         self._last: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -224,6 +236,9 @@ class TaguchiAllocator(Allocator):
         if not isinstance(return_best, bool):
             raise ValueError(f"return_best must be True or False, got {return_best!r}")
         self.return_best = return_best
+        self.saturate = validate_saturate(saturate)
+        if self.saturate is not None:  # per instance: this one keeps the bounds
+            self.tags = AllocatorTags(searching=True, respects_bounds=True)
         self.counted = self._check_counted(counted)
         self.initial_weights = None
         if initial_weights is not None:
@@ -391,7 +406,17 @@ class TaguchiAllocator(Allocator):
                 "applied_weights": weights, "applied": applied, "y": y,
                 "deadline_hit": trace.iterations < self.iterations,
                 "array": plan.search.array_name, "objective": self.objective}
+        if self.saturate is not None:
+            return self._saturated(problem, weights, info, counted, tau)
         return pseudoinverse_outcome(problem, weights, info, tau)
+
+    def _saturated(self, problem: AllocationProblem, weights: np.ndarray, info: dict,
+                   counted: np.ndarray, tau: np.ndarray | None = None) -> Outcome:
+        """The applied weights' ``tau`` kept within the bounds (option ``saturate``), its
+        ``y`` in ``info``."""
+        outcome = saturated_outcome(problem, weights, info, self.saturate, tau)
+        info["y"] = self._y(problem, counted, outcome.tau)
+        return outcome
 
     def _solve_reusing(self, problem: AllocationProblem,
                        warm_start: np.ndarray | None) -> Outcome:
@@ -407,7 +432,8 @@ class TaguchiAllocator(Allocator):
                applied: str) -> Outcome:
         """The pseudoinverse of ``weights`` without a search, with a zero-round trace."""
         plan = self._plan(problem.n)
-        outcome = pseudoinverse_outcome(problem, weights, {})
+        outcome = pseudoinverse_outcome(problem, weights, {}) if self.saturate is None \
+            else saturated_outcome(problem, weights, {}, self.saturate)
         tau = outcome.tau
         info = {"solver": self.name, "iterations": 0, "weights": weights[None, :],
                 "d": d[None, :], "best_y": np.empty(0),
@@ -416,4 +442,6 @@ class TaguchiAllocator(Allocator):
                 "applied": applied, "y": self._y(problem, self._counted_vector(problem), tau),
                 "deadline_hit": False, "array": plan.search.array_name,
                 "objective": self.objective}
+        if self.saturate is not None:
+            info.update(saturate=outcome.info["saturate"], rounds=outcome.info["rounds"])
         return outcome._replace(info=info)

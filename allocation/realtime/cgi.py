@@ -26,6 +26,7 @@ even when the demand is met.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.linalg import lapack
 
 from ..base import Allocator, AllocatorTags, Outcome
@@ -34,21 +35,53 @@ from ..result import Status
 from ..settings import RESIDUAL_TOL
 
 
-def saturated_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> Outcome:
+@njit(cache=True, error_model="numpy")
+def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray, tau: np.ndarray) -> tuple[float, float, float, float]:
+    """``(residual, demand scale, bound violation, objective)`` of ``tau`` in one pass:
+    ``max |A tau - b|`` (NaN if ``tau`` is not finite), ``max(max |b|, max_p sum_i
+    |A_pi tau_i|)`` (:meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s
+    scale), the largest excess over the bounds (0 inside) and ``sum cost_i tau_i^2``."""
+    m, n = A.shape
+    residual = 0.0
+    scale = 0.0
+    for k in range(m):
+        produced = 0.0
+        magnitude = 0.0
+        for i in range(n):
+            term = A[k, i] * tau[i]
+            produced += term
+            magnitude += abs(term)
+        miss = abs(produced - b[k])
+        if not miss <= residual:  # NaN propagates
+            residual = miss
+        scale = max(scale, abs(b[k]), magnitude)
+    violation = 0.0
+    objective = 0.0
+    for i in range(n):
+        violation = max(violation, lower[i] - tau[i], tau[i] - upper[i])
+        objective += cost[i] * tau[i] * tau[i]
+    return residual, scale, violation, objective
+
+
+def bounded_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> Outcome:
     """The outcome of a bound-keeping method that may miss the demand: SUBOPTIMAL when
     ``tau`` meets it (to the demand tolerance), SATURATED otherwise (never OPTIMAL or
-    INFEASIBLE: such methods prove neither); residual and tolerance handed to the base
-    class, which checks them again."""
-    residual = problem.residual(tau)
-    tolerance = problem.demand_tolerance(tau)
+    INFEASIBLE: such methods prove neither); residual, tolerance, bound violation and
+    objective (:func:`measures`) handed to the base class, which checks the status
+    against them."""
+    residual, scale, violation, objective = measures(problem.A, problem.b, problem.cost,
+                                                     problem.lower, problem.upper, tau)
+    tolerance = RESIDUAL_TOL * scale
     status = Status.SUBOPTIMAL if residual <= tolerance else Status.SATURATED
-    return Outcome(tau, status, info, residual, demand_tolerance=tolerance)
+    return Outcome(tau, status, info, residual, violation, objective, tolerance)
 
 
-def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
+def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, magnitude: np.ndarray,
                 demand_weights: np.ndarray | None) -> np.ndarray:
     """The weighted pseudoinverse of ``r`` on the columns with ``inverse > 0`` (``inverse``
-    = ``1 / w`` there, 0 on the fixed actuators, whose entries come back 0).
+    = ``1 / w`` there, 0 on the fixed actuators, whose entries come back 0;
+    ``magnitude`` = ``|A|``).
 
     The closed form ``W^-1 A^T (A W^-1 A^T)^-1 r`` (one Cholesky solve of size ``m``)
     when it reproduces ``r`` to the demand tolerance; otherwise (free columns of lower
@@ -60,8 +93,11 @@ def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
     closed = None
     if status == 0:
         closed = inverse * y.dot(A)
-        miss = np.abs(A.dot(closed) - r).max()
-        if miss <= RESIDUAL_TOL * max(np.abs(r).max(), (np.abs(A).dot(np.abs(closed))).max()):
+        miss = A.dot(closed)
+        miss -= r
+        scale = magnitude.dot(np.abs(closed))
+        np.maximum(scale, np.abs(r), out=scale)
+        if np.all(np.abs(miss) <= RESIDUAL_TOL * scale.max()):
             return closed
     root = np.sqrt(inverse)
     rows, rhs = (A, r) if demand_weights is None else \
@@ -93,35 +129,34 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
         Pseudoinverse solves, ``1 <= rounds <= n`` (0 when every actuator is dead).
     """
     A, b, lower, upper = problem.A, problem.b, problem.lower, problem.upper
+    magnitude = np.abs(A)
     inverse = 1.0 / weights
-    tau = np.zeros(problem.n)
     if problem.any_fixed:
-        dead = problem.fixed
-        free = ~dead
-        inverse = np.where(free, inverse, 0.0)
-        tau[dead] = lower[dead]
+        free = ~problem.fixed
+        inverse[~free] = 0.0
+        tau = np.where(free, 0.0, lower)
+        if not free.any():
+            return tau, 0
+        demand = b - A.dot(tau)
     else:
         free = np.ones(problem.n, dtype=bool)
+        tau = np.zeros(problem.n)
+        demand = b
     rounds = 0
-    demand = b
     while True:
-        if not free.all():
-            if not free.any():
-                break
-            held = ~free
-            demand = b - A[:, held].dot(tau[held])
         rounds += 1
-        step = _free_solve(A, demand, inverse, problem.demand_weights)
-        candidate = np.where(free, step, tau)
-        below, above = candidate < lower, candidate > upper
-        out = below | above
-        if not out.any():
-            tau = candidate
-            break
+        candidate = _free_solve(A, demand, inverse, magnitude, problem.demand_weights)
+        if rounds > 1 or problem.any_fixed:
+            candidate = np.where(free, candidate, tau)
         tau = np.minimum(np.maximum(candidate, lower), upper)
+        out = tau != candidate
+        if not out.any():
+            return tau, rounds
         free &= ~out
-        inverse = np.where(free, inverse, 0.0)
-    return tau, rounds
+        if not free.any():
+            return tau, rounds
+        inverse[out] = 0.0
+        demand = b - A.dot(np.where(free, 0.0, tau))
 
 
 class CascadedGeneralizedInverse(Allocator):
@@ -165,5 +200,5 @@ class CascadedGeneralizedInverse(Allocator):
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         weights = self.weights_for(problem)
         tau, rounds = redistribute(problem, weights)
-        return saturated_outcome(problem, tau,
+        return bounded_outcome(problem, tau,
                                  {"solver": self.name, "weights": weights, "rounds": rounds})

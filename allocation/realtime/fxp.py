@@ -38,8 +38,8 @@ from numba import njit
 
 from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
-from .cgi import saturated_outcome
-from .wls import check_count
+from .cgi import bounded_outcome
+from .wls import _ones, check_count
 
 #: QCAT 1.2 ``fxp_alloc.m``: ``gamma = 1e3``, i.e. ``eps = 1 / (1 + gamma)``, and
 #: ``imax = 100`` iterations.
@@ -52,8 +52,9 @@ def fixed_point(A: np.ndarray, b: np.ndarray, q: np.ndarray, w: np.ndarray, eps:
                 lower: np.ndarray, upper: np.ndarray, start: np.ndarray,
                 iterations: int) -> np.ndarray:
     """``iterations`` fixed-point steps (module docs) from ``start`` (clipped to the
-    bounds first); ``q = W_v^2`` ``(m,)``, ``w = W_u^2`` ``(n,)``. Returns the last
-    iterate, within the bounds."""
+    bounds first; empty: the middle of the bounds, 0 clipped to them where a bound is
+    infinite); ``q = W_v^2`` ``(m,)``, ``w = W_u^2`` ``(n,)``. Returns the last iterate,
+    within the bounds."""
     m, n = A.shape
     H = np.empty((n, n))
     weighted = np.empty((m, n))
@@ -88,7 +89,13 @@ def fixed_point(A: np.ndarray, b: np.ndarray, q: np.ndarray, w: np.ndarray, eps:
         H[i, i] -= 1.0
     x = np.empty(n)
     for i in range(n):
-        x[i] = min(max(start[i], lower[i]), upper[i])
+        if start.size:
+            value = start[i]
+        elif np.isfinite(lower[i]) and np.isfinite(upper[i]):
+            value = 0.5 * (lower[i] + upper[i])
+        else:
+            value = 0.0
+        x[i] = min(max(value, lower[i]), upper[i])
     y = np.empty(n)
     for _ in range(iterations):
         for i in range(n):
@@ -137,17 +144,15 @@ class FixedPoint(Allocator):
         self.iterations = check_count(iterations, "iterations")
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
-        lower, upper = problem.lower, problem.upper
-        if warm_start is None:
-            both = np.isfinite(lower) & np.isfinite(upper)
-            start = np.where(both, 0.5 * (np.where(both, lower, 0.0) + np.where(both, upper, 0.0)),
-                             0.0)
-        else:
-            start = np.array(warm_start, dtype=float)  # writable: one kernel signature
+        # Writable float64 copies: one kernel signature whatever the caller passed.
+        start = _NO_START if warm_start is None else np.array(warm_start, dtype=float)
         weights = problem.demand_weights
-        q = np.ones(problem.m) if weights is None else weights * weights
+        q = _ones(problem.m) if weights is None else weights * weights
         tau = fixed_point(np.ascontiguousarray(problem.A), problem.b, q,
-                          problem.actuators.tie_break_cost, self.eps, lower, upper, start,
-                          self.iterations)
-        return saturated_outcome(problem, tau, {"solver": self.name, "iterations": self.iterations,
-                                                "eps": self.eps, "warm": warm_start is not None})
+                          problem.actuators.tie_break_cost, self.eps, problem.lower,
+                          problem.upper, start, self.iterations)
+        return bounded_outcome(problem, tau, {"solver": self.name, "iterations": self.iterations,
+                                              "eps": self.eps, "warm": warm_start is not None})
+
+
+_NO_START = np.empty(0)

@@ -13,7 +13,7 @@ the problem's units: QCAT's default (1e6) assumes demands and efforts of order o
 
 The method of QCAT 1.2's ``wls_alloc.m`` (Härkegård 2002, "Efficient active set
 algorithms for solving constrained least squares problems in aircraft control
-allocation"), written here in numpy: a primal active-set method on the working set
+allocation"), written here anew: a primal active-set method on the working set
 ``W_i`` in {-1 (at lower), 0 (free), +1 (at upper)}. Each iteration solves the free
 actuators' unconstrained sub-problem with the others at their bounds; if that point
 keeps the bounds it is taken and the working set's multipliers are checked (all of the
@@ -23,14 +23,21 @@ result keeps the bounds whenever it stops.
 
 Here the sub-problem is solved in its dual form, ``(A_f W_f^-1 A_f^T + (gamma W_v^2)^-1)
 y = r``, ``tau_f = W_f^-1 A_f^T y`` (one Cholesky solve of size ``m``, positive definite
-whatever the rank of ``A_f``), with the stacked least squares ``[sqrt(gamma) W_v A_f;
-W_u,f]`` by LAPACK as a fallback when that system is too ill-conditioned to satisfy the
-sub-problem's stationarity; the multipliers' sign test is relative to the terms that sum
-to them (QCAT tests against ``-eps`` absolutely, which stalls on round-off at other
-scales). Dead actuators (``lower == upper``) stay in the working set. The allocator keeps
-the last working set per problem shape ``(m, n)`` and starts the next call from it (as
-QCAT's ``qp_sim`` feeds ``W`` back), so a controller's next step usually takes one
-iteration.
+whatever the rank of ``A_f``; ``y`` is also the demand's multiplier, which a residual
+recomputed and multiplied by ``gamma`` would bury in round-off), with the stacked least
+squares ``[sqrt(gamma) W_v A_f; W_u,f]`` on unit-norm columns as a fallback when that
+system is too ill-conditioned (when what its solution misses of the sub-problem's
+stationarity could move the objective by 1e-12 relative). The multipliers' sign test is
+relative to the terms that sum to them (QCAT tests against ``-eps`` absolutely, which
+stalls on round-off at other scales), and a bound released and re-entered at once
+without a move is not released again until the point moves (its multiplier's sign was
+round-off: no cycling). Dead actuators (``lower == upper``) stay in the working set.
+The allocator keeps the last working set per problem shape ``(m, n)`` and starts the
+next call from it (as QCAT's ``qp_sim`` feeds ``W`` back), so a controller's next step
+usually takes one iteration. The iterations run in a compiled kernel (numba,
+:func:`wls_kernel`); a sub-problem it cannot solve accurately in the dual form hands the
+state to the numpy implementation (:func:`active_set`, the same method with the stacked
+fallback).
 
 Status: SATURATED (bounds kept, demand missed by the relaxation or unreachable), or
 SUBOPTIMAL when the result happens to meet the demand to the package's tolerance (1e-8
@@ -43,19 +50,21 @@ import math
 import numbers
 
 import numpy as np
+from numba import njit
 from scipy.linalg import lapack
 
 from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
-from .cgi import saturated_outcome
+from .cgi import bounded_outcome
 
 #: QCAT 1.2 ``wls_alloc.m``'s defaults: ``gamma = 1e6``, ``imax = 100``.
 DEFAULT_GAMMA = 1e6
 DEFAULT_MAX_ITERATIONS = 100
-#: Relative tolerance of the multipliers' sign test and of the sub-problem's
-#: stationarity (to the magnitudes of the terms that sum to them).
+#: Relative tolerance of the multipliers' sign test (to the magnitudes of the terms that
+#: sum to them) and the largest relative change of the sub-problem's objective that the
+#: round-off of its dual solution may cause (else the stacked least squares solves it).
 _SIGN_RTOL = 1e-10
-_STATIONARY_RTOL = 1e-12
+_STATIONARY_RTOL = 1e-9
 
 
 def check_gamma(gamma, name: str = "gamma") -> float:
@@ -87,10 +96,12 @@ def _sub_problem(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, regularisati
     _, y, status = lapack.dposv(gram, r)
     if status == 0:
         x = inverse * y.dot(A)
-        # Stationarity of the sub-problem: W x = A^T gamma W_v^2 (r - A x), on the free ones.
-        pull = regularisation * y - (r - A.dot(x))  # 0 when y = gamma W_v^2 (r - A x)
-        if np.all(np.abs(pull) <= _STATIONARY_RTOL * (np.abs(r) + np.abs(A).dot(np.abs(x))
-                                                      + regularisation * np.abs(y))):
+        # Stationarity of the sub-problem: W x = A^T gamma W_v^2 (r - A x) on the free
+        # ones, i.e. y = gamma W_v^2 (r - A x). What the computed residual misses, "pull",
+        # must move the sub-problem's objective by less than _STATIONARY_RTOL.
+        pull = regularisation * y - (r - A.dot(x))
+        if (2.0 * np.abs(y) + np.abs(pull) / regularisation).dot(np.abs(pull)) <= \
+                _STATIONARY_RTOL * (w.dot(x * x) + regularisation.dot(y * y)):
             return x, y
     # The primal form: the stacked least squares on unit-norm columns (SVD by LAPACK, no
     # squared conditioning), when one column's weight drowns the others' in the Gram matrix.
@@ -194,6 +205,178 @@ def active_set(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
     return tau, W, max_iterations, False
 
 
+#: :func:`wls_kernel`'s exit codes.
+CONVERGED, CAPPED, ILL_CONDITIONED = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def wls_kernel(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma: float,
+               lower: np.ndarray, upper: np.ndarray, working: np.ndarray, start: np.ndarray,
+               max_iterations: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`active_set` compiled, with the dual sub-problem only.
+
+    ``working`` as there (not changed: the kernel works on a copy); ``start`` the free
+    efforts' start, or empty for the middle of the bounds (0 clipped to them where a
+    bound is infinite). Returns ``(tau, W, iterations, code)``: ``code`` is
+    :data:`CONVERGED`, :data:`CAPPED` (``max_iterations`` ran) or
+    :data:`ILL_CONDITIONED` (the dual sub-problem of the last iteration failed its
+    stationarity test or its Cholesky factorisation: ``tau``, ``W`` are the state
+    before it, for :func:`active_set` to continue from).
+    """
+    m, n = A.shape
+    W = working.copy()
+    tau = np.empty(n)
+    for i in range(n):
+        if W[i] < 0 and not np.isfinite(lower[i]):
+            W[i] = 0
+        elif W[i] > 0 and not np.isfinite(upper[i]):
+            W[i] = 0
+        if lower[i] == upper[i]:
+            W[i] = -1
+        if W[i] < 0:
+            tau[i] = lower[i]
+        elif W[i] > 0:
+            tau[i] = upper[i]
+        else:
+            if start.size:
+                value = start[i]
+            elif np.isfinite(lower[i]) and np.isfinite(upper[i]):
+                value = 0.5 * (lower[i] + upper[i])
+            else:
+                value = 0.0
+            tau[i] = min(max(value, lower[i]), upper[i])
+    regularisation = np.empty(m)
+    for k in range(m):
+        regularisation[k] = 1.0 / (gamma * q[k])
+    G = np.empty((m, m))
+    r = np.empty(m)
+    y = np.empty(m)
+    x = np.zeros(n)
+    stuck = np.zeros(n, dtype=np.bool_)
+    released = -1
+    for iteration in range(1, max_iterations + 1):
+        for k in range(m):
+            s = b[k]
+            for i in range(n):
+                if W[i] != 0:
+                    s -= A[k, i] * tau[i]
+            r[k] = s
+        for k in range(m):
+            for j in range(k + 1):
+                s = 0.0
+                for i in range(n):
+                    if W[i] == 0:
+                        s += A[k, i] * A[j, i] / w[i]
+                G[k, j] = s
+            G[k, k] += regularisation[k]
+        # Cholesky, lower triangle in place; then L z = r and L^T y = z.
+        for j in range(m):
+            s = G[j, j]
+            for p in range(j):
+                s -= G[j, p] * G[j, p]
+            if not s > 0.0:
+                return tau, W, iteration, ILL_CONDITIONED
+            d = np.sqrt(s)
+            G[j, j] = d
+            for k in range(j + 1, m):
+                t = G[k, j]
+                for p in range(j):
+                    t -= G[k, p] * G[j, p]
+                G[k, j] = t / d
+        for k in range(m):
+            s = r[k]
+            for p in range(k):
+                s -= G[k, p] * y[p]
+            y[k] = s / G[k, k]
+        for k in range(m - 1, -1, -1):
+            s = y[k]
+            for p in range(k + 1, m):
+                s -= G[p, k] * y[p]
+            y[k] = s / G[k, k]
+        for i in range(n):
+            if W[i] == 0:
+                s = 0.0
+                for k in range(m):
+                    s += A[k, i] * y[k]
+                x[i] = s / w[i]
+            else:
+                x[i] = 0.0
+        error = 0.0  # as in _sub_problem
+        size = 0.0
+        for k in range(m):
+            produced = 0.0
+            for i in range(n):
+                produced += A[k, i] * x[i]
+            pull = abs(regularisation[k] * y[k] - (r[k] - produced))
+            error += (2.0 * abs(y[k]) + pull / regularisation[k]) * pull
+            size += regularisation[k] * y[k] * y[k]
+        for i in range(n):
+            size += w[i] * x[i] * x[i]
+        if not error <= _STATIONARY_RTOL * size:
+            return tau, W, iteration, ILL_CONDITIONED
+        outside = False
+        for i in range(n):
+            if W[i] == 0 and (x[i] < lower[i] or x[i] > upper[i]):
+                outside = True
+                break
+        if not outside:
+            moved = False
+            for i in range(n):
+                if W[i] == 0:
+                    if x[i] != tau[i]:
+                        moved = True
+                    tau[i] = x[i]
+            if moved:
+                stuck[:] = False
+            release = -1
+            most = 0.0
+            for i in range(n):
+                if W[i] == 0 or lower[i] == upper[i] or stuck[i]:
+                    continue
+                slope = 0.0
+                scale = w[i] * abs(tau[i])
+                for k in range(m):
+                    slope += y[k] * A[k, i]
+                    scale += abs(y[k] * A[k, i])
+                multiplier = W[i] * (slope - w[i] * tau[i])
+                if multiplier < -_SIGN_RTOL * scale and (release < 0 or multiplier < most):
+                    release = i
+                    most = multiplier
+            if release < 0:
+                return tau, W, iteration, CONVERGED
+            W[release] = 0
+            released = release
+        else:
+            alpha = 1.0
+            hit = -1
+            for i in range(n):
+                if W[i] != 0:
+                    continue
+                step = x[i] - tau[i]
+                if step < 0.0:
+                    distance = (lower[i] - tau[i]) / step
+                elif step > 0.0:
+                    distance = (upper[i] - tau[i]) / step
+                else:
+                    continue
+                if distance < alpha:
+                    alpha = distance
+                    hit = i
+            alpha = max(alpha, 0.0)
+            if alpha > 0.0:
+                stuck[:] = False
+            elif hit == released:
+                stuck[hit] = True
+            released = -1
+            side = 1 if x[hit] > tau[hit] else -1
+            for i in range(n):
+                if W[i] == 0:
+                    tau[i] = min(max(tau[i] + alpha * (x[i] - tau[i]), lower[i]), upper[i])
+            tau[hit] = upper[hit] if side > 0 else lower[hit]
+            W[hit] = side
+    return tau, W, max_iterations, CAPPED
+
+
 class WeightedLeastSquares(Allocator):
     """``wls``: Härkegård's active-set weighted least squares (module docs).
 
@@ -237,19 +420,34 @@ class WeightedLeastSquares(Allocator):
         shape = (problem.m, problem.n)
         previous = self._working.get(shape)
         working = np.zeros(problem.n, dtype=np.int8) if previous is None else previous
-        lower, upper = problem.lower, problem.upper
-        if warm_start is None:
-            both = np.isfinite(lower) & np.isfinite(upper)
-            start = np.where(both, 0.5 * (np.where(both, lower, 0.0) + np.where(both, upper, 0.0)),
-                             0.0)
-        else:
-            start = warm_start
+        # Writable float64 copies: one kernel signature whatever the caller passed.
+        start = _NO_START if warm_start is None else np.array(warm_start, dtype=float)
         weights = problem.demand_weights
-        q = np.ones(problem.m) if weights is None else weights * weights
-        tau, W, iterations, converged = active_set(
-            problem.A, problem.b, problem.actuators.tie_break_cost, q, self.gamma, lower, upper,
-            problem.fixed, working, start, self.max_iterations)
+        q = _ones(problem.m) if weights is None else weights * weights
+        A, b, w = problem.A, problem.b, problem.actuators.tie_break_cost
+        lower, upper = problem.lower, problem.upper
+        tau, W, iterations, code = wls_kernel(A, b, w, q, self.gamma, lower, upper, working,
+                                              start, self.max_iterations)
+        converged = code == CONVERGED
+        if code == ILL_CONDITIONED:
+            done = iterations - 1
+            tau, W, more, converged = active_set(A, b, w, q, self.gamma, lower, upper,
+                                                 problem.fixed, W, tau,
+                                                 self.max_iterations - done)
+            iterations = done + more
         self._working[shape] = W
-        return saturated_outcome(problem, tau, {
+        return bounded_outcome(problem, tau, {
             "solver": self.name, "iterations": iterations, "converged": converged,
-            "working_set": W.copy(), "warm": previous is not None})
+            "working_set": W.copy(), "warm": previous is not None,
+            "compiled": code != ILL_CONDITIONED})
+
+
+_NO_START = np.empty(0)
+_ONES: dict[int, np.ndarray] = {}
+
+
+def _ones(m: int) -> np.ndarray:
+    ones = _ONES.get(m)
+    if ones is None:
+        ones = _ONES[m] = np.ones(m)
+    return ones
