@@ -10,11 +10,14 @@ string).
 0.1
 >>> load_params(overrides={"plant.backlash.enabled": False})["plant.backlash.enabled"]
 False
+>>> load_params({"plant.backlash.enabled": False})["plant.backlash.enabled"]  # the same
+False
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import os
 import tomllib
@@ -181,7 +184,9 @@ class Params(Mapping[str, Any]):
         tree = self.to_dict()
         for key, value in overrides.items():
             if key not in self._flat:
-                raise ParameterError(f"override: unknown key {key!r}")
+                close = difflib.get_close_matches(str(key), self._flat, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ParameterError(f"unknown key {key!r} in the overrides{hint}")
             node = tree
             *sections, leaf = key.split(".")
             for section in sections:
@@ -201,19 +206,26 @@ def load_params(source: Params | Mapping[str, Any] | str | os.PathLike | None = 
     ----------
     source : Params, mapping, path or None
         ``None`` for the shipped ``models/data/uvms.toml``; a path to a TOML file with
-        the same layout; a nested mapping of the same layout; or a :class:`Params`.
+        the same layout; a nested mapping of the same layout (every key a section:
+        ``{"geometry": {...}, ...}``, all of them); a mapping of dotted keys, which
+        overrides the shipped set like ``overrides`` (``{"plant.current.enabled":
+        False}``, the keys of ``uvms-bench --set``; ``{}`` is the shipped set); or a
+        :class:`Params`.
     overrides : mapping of dotted key to value, optional
         Applied after loading, e.g. ``{"plant.backlash.enabled": False}``.
 
     Raises
     ------
     ParameterError
-        (a :class:`ValueError`) naming the first missing, unknown or invalid key.
+        (a :class:`ValueError`) naming the first missing, unknown or invalid key, or a
+        mapping that mixes dotted keys with sections.
     """
     if source is None:
         params = _default_params()
     elif isinstance(source, Params):
         params = source
+    elif isinstance(source, Mapping) and _dotted(source):
+        params = _default_params().with_overrides(source)
     elif isinstance(source, Mapping):
         params = Params(source, "parameters")
     else:
@@ -224,6 +236,19 @@ def load_params(source: Params | Mapping[str, Any] | str | os.PathLike | None = 
             raise ParameterError(f"{path}: cannot read parameter file: {exc}") from None
         params = Params(tree, str(path))
     return params.with_overrides(overrides) if overrides else params
+
+
+def _dotted(source: Mapping[str, Any]) -> bool:
+    """Whether ``source`` holds dotted overrides (every key dotted, or none given) rather
+    than a whole parameter tree (every key a section name)."""
+    dotted = [isinstance(key, str) and "." in key for key in source]
+    if any(dotted) and not all(dotted):
+        plain = next(key for key, is_dotted in zip(source, dotted, strict=True) if not is_dotted)
+        example = next(key for key, is_dotted in zip(source, dotted, strict=True) if is_dotted)
+        raise ParameterError(f"parameters: {example!r} is a dotted override but {plain!r} is "
+                             "not; give either dotted keys (overrides of the shipped set) or "
+                             "a whole parameter tree of sections")
+    return all(dotted)
 
 
 @cache

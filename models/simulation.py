@@ -1,7 +1,9 @@
-"""The closed-loop valve turn: trajectory, controller, allocator, plant.
+"""The closed-loop valve turn (trajectory, controller, allocator, plant), and the
+UVMS's allocation problem at one configuration.
 
->>> result = simulate("fixed", duration=30.0)                       # doctest: +SKIP
+>>> result = simulate("qp", duration=5.0, turn_deg=10.0)            # doctest: +SKIP
 >>> result.summary["final_valve_error_deg"]                         # doctest: +SKIP
+>>> point = operating_point(t=30.0)      # Gamma (12, 4), u (4,), problem  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -15,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from allocation import Allocator, Status, make_allocator
+from allocation import ActuatorSet, AllocationProblem, Allocator, Status, make_allocator
 
 from .controller import Controller
-from .errors import DivergenceError
+from .errors import DivergenceError, ModelError, ParameterError
 from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel
 from .paper import PAPER_ALLOCATORS
 from .params import Params, load_params
@@ -63,6 +65,8 @@ class SimulationResult:
         Steps that called ``allocate`` (a search) rather than ``reallocate``.
     residual : ndarray, shape (T,)
         ``max |A tau - b|`` of each allocation.
+    bound_violation : ndarray, shape (T,)
+        Largest excess of each allocation over its bounds (N, N m; 0 inside).
     constraint_violation : ndarray, shape (T,)
         Closure residual of the true configuration: forward kinematics of both tools
         against their targets on the plant's geometry (m).
@@ -89,6 +93,7 @@ class SimulationResult:
     alloc_time: np.ndarray
     searched: np.ndarray
     residual: np.ndarray
+    bound_violation: np.ndarray
     constraint_violation: np.ndarray
     status_counts: dict[str, int]
     summary: dict[str, Any] = field(default_factory=dict)
@@ -129,11 +134,65 @@ def make_run_allocator(allocator: str | Allocator, params: Params,
     return made, allocator
 
 
+ParamsLike = Params | Mapping[str, Any] | str | os.PathLike | None
+"""What ``params=`` takes: see :func:`run_params`."""
+
+
+def run_params(params: ParamsLike = None, overrides: Mapping[str, Any] | None = None,
+               turn_deg: float | None = None) -> Params:
+    """The parameter set of a run: :func:`models.load_params` of ``params`` (the shipped
+    set, a TOML path, a whole tree, a :class:`Params`, or dotted overrides of the shipped
+    set such as ``{"plant.current.enabled": False}``: the keys of ``uvms-bench --set``),
+    then ``overrides``, then ``turn_deg`` as ``trajectory.turn_deg``.
+
+    Raises
+    ------
+    ParameterError
+        For a bad key or value; ``turn_deg`` not a finite number >= the angle the speed
+        ramps cover (``trajectory.ramp_time * trajectory.speed_deg_per_s``).
+    """
+    p = load_params(params, overrides)
+    if turn_deg is not None:
+        ramp_angle = p["trajectory.ramp_time"] * p["trajectory.speed_deg_per_s"]
+        if isinstance(turn_deg, bool) or not isinstance(turn_deg, int | float) \
+                or not (math.isfinite(turn_deg) and turn_deg >= ramp_angle and turn_deg > 0):
+            raise ParameterError(f"turn_deg must be a number of degrees >= {ramp_angle:g} (the "
+                                 f"angle of the speed ramps), got {turn_deg!r}")
+        p = p.with_overrides({"trajectory.turn_deg": float(turn_deg)})
+    return p
+
+
+def turn_time(params: Params) -> float:
+    """Seconds the valve turn lasts with ``params``, ramps included: the shortest run."""
+    return float(params["trajectory.turn_deg"] / params["trajectory.speed_deg_per_s"]
+                 + params["trajectory.ramp_time"])
+
+
+def _check_duration(params: Params, duration: float) -> None:
+    """A clear error, with the two ways out, when ``duration`` cannot hold the turn."""
+    if isinstance(duration, bool) or not isinstance(duration, int | float):
+        raise ModelError(f"duration must be a number of seconds, got {duration!r}")
+    motion = turn_time(params)
+    if math.isfinite(duration) and duration >= motion:
+        return
+    speed, ramp = params["trajectory.speed_deg_per_s"], params["trajectory.ramp_time"]
+    hint = ""
+    fits = math.floor((duration - ramp) * speed * 10.0) / 10.0 if math.isfinite(duration) else 0.0
+    if fits >= ramp * speed and fits > 0:
+        hint = f", or a smaller turn (turn_deg={fits:g} fits in {duration:g} s)"
+    raise ModelError(f"duration {duration!r} s is shorter than the valve turn ({motion:.3f} s: "
+                     f"{params['trajectory.turn_deg']:g} deg at {speed:g} deg/s plus {ramp:g} s "
+                     f"of ramps): give duration >= {motion:.3f}{hint}")
+
+
 def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 0,
-             params: Params | Mapping[str, Any] | str | os.PathLike | None = None,
-             search_period: float | None = None,
+             params: ParamsLike = None, overrides: Mapping[str, Any] | None = None,
+             turn_deg: float | None = None, search_period: float | None = None,
              allocator_options: Mapping[str, Any] | None = None) -> SimulationResult:
     """Run the closed-loop valve turn.
+
+    A short run is a smaller turn: ``simulate("qp", duration=5.0, turn_deg=10.0)``
+    (10 deg at the paper's 3.75 deg/s, 3.2 s with the ramps, centred in 5 s).
 
     Parameters
     ----------
@@ -142,11 +201,19 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         allocator object. ``"fixed"`` and ``"taguchi"`` run the paper's set-up
         (:mod:`models.paper`); see :func:`make_run_allocator`.
     duration : float
-        Run length (s); the turn (24.5 s by default) is centred in it.
+        Run length (s); the turn (24.5 s by default: 90 deg at 3.75 deg/s plus 0.5 s of
+        ramps) is centred in it, so it must be at least that long (:func:`turn_time`).
     seed : int
         Seeds the plant's random errors (link lengths, thruster gains).
     params : Params, mapping, path or None
-        Parameter set (see :func:`models.load_params`); default the shipped one.
+        Parameter set (see :func:`run_params`): default the shipped one; a mapping of
+        dotted keys overrides it, the same keys as ``uvms-bench --set``:
+        ``params={"plant.current.enabled": False}``.
+    overrides : mapping of dotted key to value, optional
+        Applied on top of ``params`` (e.g. ``params="my.toml", overrides={...}``).
+    turn_deg : float, optional
+        The valve turn's angle (deg), ``trajectory.turn_deg`` (90 by default): a smaller
+        turn is a shorter run.
     search_period : float, optional
         Seconds between ``allocate`` calls (searches); ``reallocate`` in between.
         Default ``control.search_period`` (50 ms).
@@ -163,11 +230,15 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         (a ``ValueError``) when the state stops being finite, an error exceeds the
         ``simulation.diverged_*`` limits or the plant leaves an arm's workspace,
         naming the time and the configuration.
+    ModelError
+        (a ``ValueError``) when ``duration`` is shorter than the turn, naming both ways
+        out (a longer run, a smaller ``turn_deg``).
     ParameterError, WorkspaceError, SingularityError
         For a bad parameter set or a desired path outside the workspace.
     """
     wall_start = perf_counter()
-    p = load_params(params)
+    p = run_params(params, overrides, turn_deg)
+    _check_duration(p, duration)
     dt = float(p["simulation.plant_step"])
     period = float(p["control.search_period"] if search_period is None else search_period)
     if not (period > 0 and math.isfinite(period)):
@@ -188,7 +259,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     tau_rec, applied_rec, cmd_rec = np.zeros((T, 12)), np.zeros((T, 12)), np.zeros((T, 8))
     weights_rec: np.ndarray | None = None
     alloc_time, searched_rec, residual_rec = np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T)
-    violation = np.zeros(T)
+    violation, bound_rec = np.zeros(T), np.zeros(T)
     statuses = dict.fromkeys((s.value for s in Status), 0)
 
     desired, desired_v, desired_a = trajectory.q, trajectory.qd, trajectory.qdd
@@ -210,6 +281,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         alloc_time[k] = allocation.solve_time
         searched_rec[k] = searched
         residual_rec[k] = allocation.residual
+        bound_rec[k] = allocation.bound_violation
         statuses[allocation.status.value] += 1
         # The weights applied at this step: searching allocators report their trace in
         # "weights" and the applied row in "applied_weights".
@@ -239,7 +311,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         valve_measured_deg=np.degrees(measured_rec), u=u_rec, tau=tau_rec,
         tau_applied=applied_rec, thruster_commands=cmd_rec, weights=weights_rec,
         alloc_time=alloc_time, searched=searched_rec, residual=residual_rec,
-        constraint_violation=violation, status_counts=statuses)
+        bound_violation=bound_rec, constraint_violation=violation, status_counts=statuses)
     result.summary.update(summarize(result, dt))
     result.summary["duration_s"] = float(duration)
     result.summary["seed"] = int(seed)
@@ -287,7 +359,15 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
     vehicle_force_sq_sum : float
         The same for ``Fx, Fy`` (N^2 s).
     alloc_time_median_s, alloc_time_search_median_s, alloc_time_max_s : float
+    allocator_time_s : float
+        Sum of the allocator calls' ``solve_time`` over the run (s): against
+        ``wall_time_s`` (added by :func:`simulate`), the closed loop's time split.
     max_allocation_residual : float
+    max_bound_violation : float
+        Largest excess of an allocation over its bounds (N, N m): 0 for the
+        bound-respecting allocators, the bound-blind ones' worst otherwise.
+    status_counts : dict of str to int
+        Allocations per status (every :class:`allocation.Status` value, zeros included).
     failed_allocations : int
         Status FAILED or INFEASIBLE.
     """
@@ -312,8 +392,131 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
         "alloc_time_median_s": float(np.median(result.alloc_time)),
         "alloc_time_search_median_s": float(np.median(searched)) if searched.size else 0.0,
         "alloc_time_max_s": float(result.alloc_time.max()),
+        "allocator_time_s": float(result.alloc_time.sum()),
         "max_allocation_residual": float(result.residual.max()),
+        "max_bound_violation": float(result.bound_violation.max()),
+        "status_counts": dict(result.status_counts),
         "failed_allocations": int(result.status_counts["failed"]
                                   + result.status_counts["infeasible"]),
         "n_steps": int(result.time.size),
     }
+
+
+@dataclass(frozen=True, eq=False)
+class OperatingPoint:
+    """The UVMS's allocation problem at one configuration (:func:`operating_point`).
+
+    Attributes
+    ----------
+    time : float or None
+        Time on the nominal valve turn (s); None for a configuration given directly.
+    q_u, qd_u, qdd_u : ndarray, shape (4,)
+        ``[x, y, psi, qV]`` (m, rad) and its first two derivatives.
+    Gamma : ndarray, shape (12, 4)
+        ``d q_r / d q_u`` (vehicle rows in the body frame), so that ``Gamma^T tau``
+        is the generalized force of the efforts ``tau``.
+    u : ndarray, shape (4,)
+        The controller's demand there: its computed-torque law (:class:`Controller`)
+        on the desired path itself (no tracking error), i.e. ``M_u qdd_u + D_u qd_u``
+        plus the nominal valve friction at ``qd_u[3]`` (N, N m).
+    actuators : ActuatorSet
+        The UVMS's actuator set: names, cost (0 on the vehicle, 1 on the joints), the
+        thrusters' wrench box and the joint limits (:func:`actuator_set`).
+    problem : AllocationProblem
+        ``actuators.problem(Gamma.T, u)``: ``A = Gamma^T``, ``b = u``.
+    model : UvmsModel
+        The nominal model it was computed on.
+    """
+
+    time: float | None
+    q_u: np.ndarray
+    qd_u: np.ndarray
+    qdd_u: np.ndarray
+    Gamma: np.ndarray
+    u: np.ndarray
+    actuators: ActuatorSet
+    problem: AllocationProblem
+    model: UvmsModel
+
+
+def actuator_set(model: UvmsModel | ParamsLike = None) -> ActuatorSet:
+    """The UVMS's actuator set, what a controller sets once: names
+    (:data:`models.ACTUATOR_NAMES`), cost (``control.vehicle_cost`` on the six vehicle
+    efforts, ``control.joint_cost`` on the six joints) and box limits
+    (:func:`models.allocation_bounds`): the one :class:`Controller` allocates with.
+
+    ``model`` is a :class:`UvmsModel`, or anything :func:`run_params` takes.
+    """
+    if not isinstance(model, UvmsModel):
+        model = UvmsModel.from_params(run_params(model))
+    # The controller builds it (allocator unused): one definition of cost and limits.
+    return Controller(model, None, 1).actuators  # type: ignore[arg-type]
+
+
+def operating_point(t: float | None = None, *, params: ParamsLike = None,
+                    overrides: Mapping[str, Any] | None = None, duration: float = 60.0,
+                    turn_deg: float | None = None, q_u=None, qd_u=None,
+                    qdd_u=None) -> OperatingPoint:
+    """``Gamma``, the demand ``u`` and the allocation problem of the UVMS at a configuration.
+
+    >>> point = operating_point(t=30.0)     # the nominal valve turn, 30 s into 60 s
+    >>> point.Gamma.shape, point.u.shape, point.problem.A.shape
+    ((12, 4), (4,), (4, 12))
+
+    Parameters
+    ----------
+    t : float, optional
+        Time on the nominal valve turn of a ``duration`` s run (:func:`simulate`'s
+        desired path, the same parameters), snapped to the control step. Default: the
+        middle of the run, the valve turning at full speed. Ignored with ``q_u``.
+    params, overrides, turn_deg
+        As :func:`simulate`.
+    duration : float
+        The run the turn is centred in (s).
+    q_u, qd_u, qdd_u : array_like, shape (4,), optional
+        A configuration of your own instead (``qd_u``, ``qdd_u`` default zero: at rest,
+        where ``u`` is zero).
+
+    Raises
+    ------
+    ModelError, ParameterError
+        As :func:`simulate`; ``WorkspaceError`` / ``SingularityError`` for a
+        configuration outside an arm's workspace.
+    ValueError
+        ``t`` outside ``[0, duration]``, or arrays of the wrong shape.
+    """
+    p = run_params(params, overrides, turn_deg)
+    model = UvmsModel.from_params(p)
+    time: float | None = None
+    if q_u is not None:
+        q, qd, qdd = (np.zeros(4) if value is None else np.array(value, dtype=float)
+                      for value in (q_u, qd_u, qdd_u))
+        for name, value in (("q_u", q), ("qd_u", qd), ("qdd_u", qdd)):
+            if value.shape != (4,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"{name} must be 4 finite numbers, got {value.tolist()!r}")
+    else:
+        _check_duration(p, duration)
+        dt = float(p["simulation.plant_step"])
+        when = 0.5 * duration if t is None else t
+        if isinstance(when, bool) or not isinstance(when, int | float) \
+                or not 0.0 <= when <= duration:
+            raise ValueError(f"t must be a time in [0, duration = {duration:g}] s, got {t!r}")
+        path = desired_trajectory(model, float(duration), dt)
+        k = min(round(when / dt), path.time.size - 1)
+        time, q, qd, qdd = float(path.time[k]), path.q[k], path.qd[k], path.qdd[k]
+    law = Controller(model, None, 1)  # type: ignore[arg-type]  # its demand only
+    u = law.demand(q, qd, q, qd, qdd)  # fills law.data (Gamma) at q
+    Gamma = law.data.Gamma.copy()
+    problem = law.actuators.problem(Gamma.T, u)
+    return OperatingPoint(time, q.copy(), qd.copy(), qdd.copy(), Gamma, u, law.actuators,
+                          problem, model)
+
+
+def allocation_problem(t: float | None = None, **options: Any) -> AllocationProblem:
+    """The UVMS's allocation problem at a configuration: :func:`operating_point`'s
+    ``problem`` (``A = Gamma^T``, ``b = u``), with the same arguments.
+
+    >>> allocation_problem(t=30.0).names[:3]
+    ('Fx', 'Fy', 'Fz')
+    """
+    return operating_point(t, **options).problem

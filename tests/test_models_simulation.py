@@ -7,17 +7,24 @@ import math
 import numpy as np
 import pytest
 
-from allocation import available_allocators, make_allocator
+from allocation import Status, available_allocators, make_allocator
 from models import (
     ACTUATOR_NAMES,
     Controller,
     DivergenceError,
+    ModelError,
     ParameterError,
     Plant,
     UvmsModel,
+    actuator_set,
+    allocation_bounds,
+    allocation_problem,
     compute_kinematics,
+    constraint_jacobians,
     default_params_dict,
     load_params,
+    operating_point,
+    reduced_dynamics,
     simulate,
     valve_friction,
     w_fixed,
@@ -261,3 +268,117 @@ def test_path_outside_the_workspace_is_refused():
     message = r"desired path at qV = 45\.000 deg.*outside the workspace"
     with pytest.raises(ValueError, match=message):
         simulate("fixed", duration=DURATION, params=params)
+
+
+# -- what a newcomer calls first: dotted overrides, a short turn, the summary, a problem --
+
+QUICK = {"duration": 4.0, "turn_deg": 5.0}  # a 5 deg turn (1.8 s) centred in 4 s
+
+
+def test_simulate_takes_dotted_overrides_like_the_cli():
+    dotted = simulate("qp", **QUICK, params={"plant.current.enabled": False})
+    explicit = simulate("qp", **QUICK, params=load_params(overrides={
+        "plant.current.enabled": False}))
+    np.testing.assert_array_equal(dotted.q_u, explicit.q_u)
+    with_current = simulate("qp", **QUICK)
+    assert np.abs(with_current.q_u - dotted.q_u).max() > 1e-6  # the override took effect
+    # overrides= on top of params, the same again.
+    again = simulate("qp", **QUICK, overrides={"plant.current.enabled": False})
+    np.testing.assert_array_equal(again.q_u, dotted.q_u)
+    with pytest.raises(ParameterError, match=r"unknown key 'plant\.curent\.enabled'.*did you "
+                                             r"mean 'plant\.current\.enabled'"):
+        simulate("qp", **QUICK, params={"plant.curent.enabled": False})
+    with pytest.raises(ParameterError, match="dotted override"):
+        simulate("qp", **QUICK, params={"plant.current.enabled": False, "geometry": {}})
+
+
+def test_short_run_is_a_smaller_turn_and_the_error_says_so():
+    result = simulate("qp", **QUICK)
+    assert result.time[-1] == pytest.approx(4.0)
+    assert result.valve_angle_deg[0] == pytest.approx(45.0, abs=0.1)
+    np.testing.assert_allclose(np.degrees(result.q_u_desired[-1, 3]), 50.0, atol=1e-9)
+    with pytest.raises(ModelError, match=r"shorter than the valve turn \(24\.500 s.*give "
+                                         r"duration >= 24\.500, or a smaller turn "
+                                         r"\(turn_deg=16\.8 fits in 5 s\)") as caught:
+        simulate("qp", duration=5.0)
+    assert isinstance(caught.value, ValueError)
+    # The suggested turn does fit.
+    assert simulate("fixed", duration=5.0, turn_deg=16.8).time[-1] == pytest.approx(5.0)
+    with pytest.raises(ParameterError, match=r"turn_deg must be .* >= 1\.875"):
+        simulate("qp", duration=5.0, turn_deg=1.0)
+    with pytest.raises(ModelError, match="duration must be a number"):
+        simulate("qp", duration="5")
+
+
+def test_summary_counts_statuses_bound_violations_and_allocator_time():
+    exact = simulate("qp", **QUICK)
+    s = exact.summary
+    assert s["status_counts"] == {**dict.fromkeys(exact.status_counts, 0),
+                                  "optimal": s["n_steps"]}
+    assert s["max_bound_violation"] == 0.0
+    assert s["allocator_time_s"] == pytest.approx(exact.alloc_time.sum(), rel=1e-12)
+    assert 0 < s["allocator_time_s"] < s["wall_time_s"]
+    # The bound-blind paper baseline under tight joint limits breaks them, and says so.
+    tight = simulate("fixed", **QUICK, params={"control.joint_torque_max": [0.3, 0.3, 0.3]})
+    t = tight.summary
+    assert sum(t["status_counts"].values()) == t["n_steps"]
+    assert t["status_counts"]["bounds_violated"] > 0
+    assert t["max_bound_violation"] == tight.bound_violation.max() > 0.1
+    joints = np.abs(tight.tau[:, 6:]) - np.array([0.3, 0.3, 0.3] * 2)
+    assert t["max_bound_violation"] == pytest.approx(joints.max(), rel=1e-9)
+
+
+def test_operating_point_is_the_models_gamma_and_demand():
+    point = operating_point(t=30.0)
+    assert point.time == 30.0
+    # Mid-turn of the 60 s run: the valve at 90 deg, turning at 3.75 deg/s.
+    assert np.degrees(point.q_u[3]) == pytest.approx(90.0, abs=1e-6)
+    assert np.degrees(point.qd_u[3]) == pytest.approx(3.75, rel=1e-9)
+    model = UvmsModel.from_params()
+    Gamma, _ = constraint_jacobians(model, point.q_u)
+    np.testing.assert_array_equal(point.Gamma, Gamma)
+    M, D = reduced_dynamics(model, point.q_u)
+    friction = valve_friction(point.qd_u[3], model.valve_coulomb, model.valve_viscous,
+                              model.valve_stribeck)
+    np.testing.assert_allclose(point.u, M @ point.qdd_u + D @ point.qd_u
+                               + [0, 0, 0, friction], rtol=1e-12, atol=1e-15)
+    assert abs(point.u[3]) > 0.5  # the valve is being turned against its friction
+    np.testing.assert_array_equal(point.problem.A, Gamma.T)
+    np.testing.assert_array_equal(point.problem.b, point.u)
+    lower, upper = allocation_bounds(model)
+    np.testing.assert_array_equal(point.problem.lower, lower)
+    np.testing.assert_array_equal(point.problem.upper, upper)
+    assert point.problem.names == ACTUATOR_NAMES
+    np.testing.assert_array_equal(point.actuators.cost, [0.0] * 6 + [1.0] * 6)
+    assert make_allocator("qp").allocate(point.problem).status is Status.OPTIMAL
+    # The default is the middle of the run; a configuration of one's own, at rest, asks
+    # for nothing; allocation_problem is the same problem.
+    np.testing.assert_array_equal(operating_point().q_u, point.q_u)
+    np.testing.assert_array_equal(allocation_problem(t=30.0).b, point.u)
+    still = allocation_problem(q_u=point.q_u)
+    np.testing.assert_array_equal(still.A, point.problem.A)
+    np.testing.assert_array_equal(still.b, np.zeros(4))
+    with pytest.raises(ValueError, match=r"t must be a time in \[0, duration = 60\] s"):
+        operating_point(t=61.0)
+    with pytest.raises(ValueError, match="q_u must be 4 finite numbers"):
+        operating_point(q_u=[0.0, 0.0, 0.0])
+    assert actuator_set().names == ACTUATOR_NAMES
+
+
+def test_models_imports_lazily_and_exports_what_it_lists():
+    import subprocess
+    import sys
+
+    import models
+
+    assert set(models.__all__) == set(models._EXPORTS)
+    for name in models.__all__:
+        assert getattr(models, name) is not None, name
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        models.nope  # noqa: B018
+    # models.params alone (what uvms-bench checks --set with) loads no dynamics.
+    code = ("import sys, models.params; "
+            "print(sorted(m for m in sys.modules if m.startswith(('models.', 'allocation'))))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True).stdout
+    assert loaded.strip() == "['models.errors', 'models.params']"
