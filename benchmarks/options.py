@@ -10,18 +10,26 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from functools import cache
 from importlib import resources
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from allocation import Allocator, available_allocators
+from .sweep import DEFAULT_CONNECT_TIMEOUT_S, default_workers
 
-from .sweep import default_workers
+if TYPE_CHECKING:
+    from allocation import Allocator
 
 FIXED = "fixed"
 """The paper's baseline allocator: ``wpi`` with ``W_fixed`` (:mod:`models.paper`)."""
+ALL = "all"
+"""In an allocator list: every available (registered) allocator."""
+
+# Dask's address schemes (distributed.comm); an address without one is tcp.
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+_HOST_PORT = re.compile(r"^(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d+)$")
 
 
 @cache
@@ -87,6 +95,23 @@ def override(text: str) -> tuple[str, Any]:
     return key.strip(), parsed
 
 
+def scheduler_address(text: str) -> str:
+    """argparse type: a Dask scheduler address, ``[SCHEME://]HOST:PORT`` (``tcp://10.0.0.5:8786``,
+    ``[::1]:8786``), checked here, before dask is imported or anything runs."""
+    address = text.strip()
+    scheme, sep, rest = address.rpartition("://")
+    if sep and scheme not in SCHEDULER_SCHEMES:
+        raise argparse.ArgumentTypeError(f"unknown scheme {scheme!r} in {text!r} (known: "
+                                         f"{', '.join(SCHEDULER_SCHEMES)})")
+    if scheme == "inproc" and rest:
+        return address
+    match = _HOST_PORT.match(rest if sep else address)
+    if match is None or not 0 < int(match["port"]) < 65536:
+        raise argparse.ArgumentTypeError(f"expected [tcp://]HOST:PORT with a port in 1..65535 "
+                                         f"(e.g. tcp://127.0.0.1:8786), got {text!r}")
+    return address
+
+
 def split_names(text: str | Sequence[str] | None) -> list[str]:
     """Names from a comma-separated option (or a list), stripped, empty ones dropped."""
     if text is None:
@@ -97,13 +122,16 @@ def split_names(text: str | Sequence[str] | None) -> list[str]:
 
 def every_allocator() -> list[str]:
     """``fixed`` (the paper's baseline on the UVMS) and every available allocator."""
+    from allocation import available_allocators
+
     return [FIXED, *available_allocators()]
 
 
 def allocator_names(text: str | Sequence[str] | None, *, default: Sequence[str] | None = None,
                     skip: str | Sequence[str] | None = None,
-                    option: str = "--allocators") -> list[str]:
-    """Validated allocator names: registry names plus ``fixed``.
+                    option: str = "--allocators", skip_option: str = "--skip") -> list[str]:
+    """Validated allocator names: registry names plus ``fixed``; ``all`` stands for every
+    available (registered) allocator (``all,fixed`` adds the paper's baseline).
 
     ``default`` (None: every available allocator) when ``text`` is None; names in
     ``skip`` are removed afterwards.
@@ -111,15 +139,21 @@ def allocator_names(text: str | Sequence[str] | None, *, default: Sequence[str] 
     Raises
     ------
     ValueError
-        Unknown names (the message lists the available ones), or nothing left.
+        Unknown names, named by their option (``option`` or ``skip_option``; the message
+        lists the available ones), or nothing left.
     """
-    known = [FIXED, *available_allocators()]
-    names = split_names(text) if text is not None else list(default or available_allocators())
+    from allocation import available_allocators
+
+    registered = available_allocators()
+    known = [FIXED, *registered]
+    names = split_names(text) if text is not None else list(default or registered)
+    names = [name for item in names for name in (registered if item == ALL else [item])]
     skipped = split_names(skip)
-    unknown = [name for name in [*names, *skipped] if name not in known]
-    if unknown:
-        raise ValueError(f"{option}: unknown allocator(s) {', '.join(unknown)}; "
-                         f"available: {', '.join(known)}")
+    for given, flag in ((names, option), (skipped, skip_option)):
+        unknown = [name for name in given if name not in known]
+        if unknown:
+            raise ValueError(f"{flag}: unknown allocator(s) {', '.join(unknown)}; "
+                             f"available: {ALL}, {', '.join(known)}")
     names = [name for name in dict.fromkeys(names) if name not in skipped]
     if not names:
         raise ValueError(f"{option}: no allocator left to run")
@@ -168,13 +202,18 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Mapping[st
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--workers``, ``--scheduler``, ``--no-progress``, ``--params`` and ``--set``."""
+    """``--workers``, ``--scheduler``, ``--connect-timeout``, ``--no-progress``,
+    ``--params`` and ``--set``."""
     parser.add_argument("--workers", type=positive_int, default=default_workers(),
                         help="worker processes of the sweep (default: the CPU count, "
                              f"{default_workers()} here; 1 runs in this process)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+    parser.add_argument("--scheduler", type=scheduler_address, default=None, metavar="ADDRESS",
                         help="run the sweep on this Dask distributed scheduler instead "
                              "(tcp://host:8786; needs the 'dask' extra)")
+    parser.add_argument("--connect-timeout", type=positive_float,
+                        default=DEFAULT_CONNECT_TIMEOUT_S, metavar="SECONDS",
+                        help="how long to wait for the --scheduler to answer (default "
+                             f"{DEFAULT_CONNECT_TIMEOUT_S:g} s)")
     parser.add_argument("--no-progress", dest="progress", action="store_false",
                         help="no progress bar on stderr")
     parser.add_argument("--params", default=None, metavar="TOML",
@@ -195,9 +234,16 @@ def check_params(params: str | None, overrides: Mapping[str, Any],
     float
         The valve turn's length with these parameters (s), ramps included.
     """
-    from models import load_params
+    from models import ParameterError, load_params
 
-    p = load_params(params, overrides)
+    try:
+        p = load_params(params)
+    except ParameterError as exc:
+        raise ValueError(f"--params: {exc}") from None
+    try:
+        p = p.with_overrides(overrides)
+    except ParameterError as exc:
+        raise ValueError(f"--set: {exc}") from None
     motion = p["trajectory.turn_deg"] / p["trajectory.speed_deg_per_s"] + p["trajectory.ramp_time"]
     if duration is not None and duration < motion:
         raise ValueError(f"--duration {duration:g} s is shorter than the valve turn "

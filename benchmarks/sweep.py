@@ -8,9 +8,12 @@ clock timings aside).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import math
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
 
@@ -21,7 +24,23 @@ R = TypeVar("R")
 
 # Modules a forkserver worker imports once, before forking each worker, so that workers
 # start warm instead of importing numpy, scipy and CasADi each.
-_PRELOAD = ["numpy", "scipy.optimize", "allocation", "models", "taguchi"]
+_PRELOAD = ["numpy", "scipy.optimize", "allocation", "models.simulation", "taguchi"]
+
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
+"""Seconds to wait for a Dask scheduler to answer (``--connect-timeout``)."""
+_connect_timeout: contextvars.ContextVar[float | None] = contextvars.ContextVar(
+    "connect_timeout", default=None)
+
+
+@contextlib.contextmanager
+def connect_timeout(seconds: float | None) -> Iterator[None]:
+    """Within the block, :func:`run_tasks` waits ``seconds`` for a scheduler to answer
+    unless told otherwise (``uvms-bench --connect-timeout``); None keeps the default."""
+    token = _connect_timeout.set(seconds)
+    try:
+        yield
+    finally:
+        _connect_timeout.reset(token)
 
 
 def default_workers() -> int:
@@ -30,8 +49,8 @@ def default_workers() -> int:
 
 
 def run_tasks(function: Callable[[T], R], tasks: Sequence[T], *, workers: int | None = None,
-              scheduler: str | None = None, description: str = "tasks",
-              progress: bool = True) -> list[R]:
+              scheduler: str | None = None, connect_timeout: float | None = None,
+              description: str = "tasks", progress: bool = True) -> list[R]:
     """``[function(task) for task in tasks]``, in parallel, in task order.
 
     Parameters
@@ -46,6 +65,9 @@ def run_tasks(function: Callable[[T], R], tasks: Sequence[T], *, workers: int | 
     scheduler : str, optional
         Address of a Dask distributed scheduler (``tcp://host:8786``); the tasks then
         run on its cluster. Needs the ``dask`` extra.
+    connect_timeout : float, optional
+        Seconds to wait for the scheduler to answer: default the enclosing
+        :func:`connect_timeout` block's, else :data:`DEFAULT_CONNECT_TIMEOUT_S`.
     description : str
         Label of the progress bar (tqdm, on stderr).
     progress : bool
@@ -54,13 +76,18 @@ def run_tasks(function: Callable[[T], R], tasks: Sequence[T], *, workers: int | 
     Raises
     ------
     ValueError
-        ``workers < 1``, dask not installed, or the scheduler cannot be reached.
+        ``workers < 1``, dask not installed, a malformed scheduler address (at once), or
+        a scheduler that does not answer within ``connect_timeout``.
     """
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     # Connect first, so that an unreachable scheduler fails before any progress bar.
-    client = _connect(scheduler) if scheduler is not None else None
+    if connect_timeout is None:
+        connect_timeout = _connect_timeout.get()
+    if connect_timeout is None:
+        connect_timeout = DEFAULT_CONNECT_TIMEOUT_S
+    client = _connect(scheduler, connect_timeout) if scheduler is not None else None
     bar = tqdm(total=len(tasks), desc=description, disable=not progress, leave=False,
                unit="task", dynamic_ncols=True)
     try:
@@ -92,16 +119,26 @@ def _run_processes(function: Callable[[Any], Any], tasks: Sequence[Any], workers
     return results
 
 
-def _connect(scheduler: str):
+def _connect(scheduler: str, timeout: float):
+    if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
+        raise ValueError(f"--connect-timeout must be a number of seconds > 0, got {timeout!r}")
     try:
         from dask.distributed import Client
+        from distributed.comm import resolve_address
     except ImportError:
         raise ValueError("--scheduler needs dask.distributed: "
                          "pip install 'uvms-allocation[dask]'") from None
+    # Parse and resolve the address before making a Client: a Client whose start fails on
+    # a bad address hangs 20 s in its __del__ and prints a traceback at exit.
     try:
-        return Client(scheduler, timeout="10s", set_as_default=False)
+        resolve_address(scheduler)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"--scheduler: bad address {scheduler!r}: {exc}") from None
+    try:
+        return Client(scheduler, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
-        raise ValueError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        raise ValueError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} "
+                         f"within {timeout:g} s (--connect-timeout): {exc}") from None
 
 
 def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], client,

@@ -340,3 +340,192 @@ def test_snapshot_gap_is_to_the_best_exact_allocator():
     assert report["reference_optimal"] == 2
     assert (report["allocators"]["wpi"]["gap_min"],
             report["allocators"]["wpi"]["gap_max"]) == pytest.approx((0.5, 1.0))
+
+
+# -- third-party output: none unless asked ------------------------------------------------
+#
+# A child process runs the code with Python's sys.stdout and sys.stderr replaced by
+# recorders that note who wrote (the innermost frame of this repository on the stack),
+# and with its file descriptors 1 and 2 captured by the parent. Whatever reaches the
+# descriptors was written by C (HiGHS, IPOPT), by a worker process or around Python;
+# whatever the recorders saw from outside benchmarks/ (CasADi's messages go through
+# Python's sys.stderr, warnings too) is a leak as well, named by its call site.
+
+_RECORDER = r'''
+import io, json, os, sys, traceback
+root, out_path, mode, payload = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+records = []
+
+def _origin():
+    frame = sys._getframe(2)
+    first = f"{frame.f_code.co_filename}:{frame.f_lineno}"
+    while frame is not None:
+        name = os.path.realpath(frame.f_code.co_filename)
+        if name.startswith(root + os.sep) and os.sep + ".venv" + os.sep not in name:
+            return first, f"{os.path.relpath(name, root)}:{frame.f_lineno}"
+        frame = frame.f_back
+    return first, ""
+
+class Recorder(io.TextIOBase):
+    def __init__(self, name):
+        self.name = name
+    def writable(self):
+        return True
+    def write(self, text):
+        first, ours = _origin()
+        records.append([self.name, first, ours, text])
+        return len(text)
+
+sys.stdout, sys.stderr = Recorder("stdout"), Recorder("stderr")
+code = None
+try:
+    if mode == "cli":
+        from benchmarks.cli import main
+        code = main(payload)
+    else:
+        exec(compile(payload[0], "<test code>", "exec"), {"__name__": "__main__"})
+        code = 0
+except BaseException:
+    records.append(["exception", "", "", traceback.format_exc()])
+with open(out_path, "w") as handle:
+    json.dump({"code": code, "records": records}, handle)
+'''
+
+
+def _recorded(tmp_path, mode: str, *payload: str) -> tuple[int | None, str, list]:
+    """Run ``payload`` (CLI arguments, or code) in a child; its exit code, what reached its
+    file descriptors 1 and 2, and the Python-level writes from outside ``benchmarks/``
+    (``[stream, writer, innermost repository frame, text]``)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / f"recorded-{len(list(tmp_path.glob('recorded-*')))}.json"
+    done = subprocess.run([sys.executable, "-c", _RECORDER, str(root), str(out), mode,
+                           *payload], capture_output=True, text=True, cwd=root, timeout=300)
+    recorded = json.loads(out.read_text())
+    leaks = [record for record in recorded["records"]
+             if not (mode == "cli" and record[2].startswith("benchmarks/"))]
+    return recorded["code"], done.stdout + done.stderr, leaks
+
+
+def _describe(leaks: list) -> str:
+    """The leaks, consecutive writes of one call site joined (CasADi writes in pieces)."""
+    joined: list[list[str]] = []
+    for stream, writer, ours, text in leaks:
+        where = f"{stream} from {ours or writer}"
+        if joined and joined[-1][0] == where:
+            joined[-1][1] += text
+        else:
+            joined.append([where, text])
+    return "\n".join(f"{where}: {text!r}" for where, text in joined[:20])
+
+
+class ThirdPartyOutputError(AssertionError):
+    """Output that no code of ours wrote (the xfail cases expect exactly this failure)."""
+
+
+def _assert_quiet(code, descriptors: str, leaks: list) -> None:
+    assert code == 0, _describe(leaks)  # a crash is a plain failure, never an xfail
+    if leaks or descriptors:
+        raise ThirdPartyOutputError(f"{_describe(leaks)}\ndescriptors: {descriptors[:2000]!r}")
+
+
+def _leaks(reason: str):
+    """Known third-party output, in files of another owner: to be fixed there."""
+    return pytest.mark.xfail(strict=True, raises=ThirdPartyOutputError, reason=reason)
+
+
+QUIET_RUNS = {
+    # The main job (default = paper; short settings, every allocator in its snapshots).
+    "paper": ["--duration", "2", "--set", "trajectory.speed_deg_per_s=90", "--count", "3",
+              "--no-progress", "--no-plots"],
+    "solvers_all": ["solvers", "--allocators", "all", "--count", "50", "--repeat", "1"],
+    "solvers_families": ["solvers", "--problems", "families", "--allocators", "all",
+                         "--count", "50", "--repeat", "1"],
+}
+CASADI_STDERR = ("allocation/nlp.py (NlpAllocator._run's solver(...) call): CasADi writes "
+                 "WARNING(\"NLP is overconstrained ...\") lines through Python's sys.stderr, "
+                 "which the redirect of sys.stdout there does not catch")
+
+
+@pytest.mark.parametrize("run", [
+    "paper", "solvers_all",
+    pytest.param("solvers_families", marks=_leaks(CASADI_STDERR)),
+])
+def test_cli_prints_no_third_party_output(tmp_path, run):
+    _assert_quiet(*_recorded(tmp_path, "cli", *QUIET_RUNS[run]))
+
+
+QUIET_LIBRARY = {
+    # Every registered allocator, made and used as the README says, on UVMS problems.
+    "registered_on_uvms": """
+import numpy as np
+import models
+from allocation import available_allocators, make_allocator
+point = models.operating_point()
+for name in available_allocators():
+    allocator = make_allocator(name)
+    for problem in (point.problem, point.problem.updated(b=50 * point.u)):
+        allocator.allocate(problem)
+        allocator.reallocate(problem)
+""",
+    "highs_made_directly": """
+from allocation import AllocationProblem
+from allocation.qp.qpsolvers_backend import QpsolversAllocator
+QpsolversAllocator("highs").allocate(AllocationProblem([[1.0, 1.0]], [1.0], [1.0, 1.0]))
+""",
+    "ipopt_fixed_bounds": """
+from allocation import AllocationProblem, make_allocator
+problem = AllocationProblem([[1.0, 1.0]], [2.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0])
+make_allocator("nlp:ipopt").allocate(problem)
+""",
+    "ipopt_huge_warm_start": """
+import numpy as np
+from allocation import AllocationProblem, make_allocator
+problem = AllocationProblem([[1.0, 1.0]], [2.0], [1.0, 1.0])
+make_allocator("nlp:ipopt").allocate(problem, warm_start=np.full(2, 1e300))
+""",
+    "conformance_on_qp": """
+from allocation import make_allocator
+from allocation.testing.conformance import check_allocator
+check_allocator(lambda: make_allocator("qp"), count=26, repeat_rtol=1e-9)
+""",
+}
+
+
+@pytest.mark.parametrize("case", [
+    "registered_on_uvms",
+    pytest.param("highs_made_directly", marks=_leaks(
+        "allocation/qp/qpsolvers_backend.py: QpsolversAllocator('highs')._solve_from's "
+        "qpsolvers.solve_problem call prints HiGHS's banner from C on the process's first "
+        "HiGHS solve; only warm_up (make_allocator) hides it")),
+    pytest.param("ipopt_fixed_bounds", marks=_leaks(CASADI_STDERR)),
+    pytest.param("ipopt_huge_warm_start", marks=_leaks(
+        "allocation/nlp.py: the same call writes CasADi's WARNING(\"least_cost:nlp_f failed: "
+        "Inf detected ...\") and WARNING(\"Failed to calculate multipliers\") to sys.stderr")),
+    pytest.param("conformance_on_qp", marks=_leaks(
+        "allocation/testing/conformance.py: _least_squares_qp's qpsolvers.solve_problem("
+        "solver='clarabel') on dense P and A warns SparseConversionWarning (twice)")),
+])
+def test_library_prints_no_third_party_output(tmp_path, case):
+    if "ipopt" in case and "nlp:ipopt" not in available_allocators():
+        pytest.skip("IPOPT not available")
+    _assert_quiet(*_recorded(tmp_path, "code", QUIET_LIBRARY[case]))
+
+
+def test_allocator_names_all_and_the_options_they_name():
+    from benchmarks.options import allocator_names
+
+    registered = available_allocators()
+    assert allocator_names("all") == registered
+    assert allocator_names("all,fixed") == [*registered, "fixed"]
+    assert allocator_names("all", skip="qp,wpi") == [n for n in registered if n not in
+                                                     ("qp", "wpi")]
+    with pytest.raises(ValueError, match=r"^--skip: unknown allocator\(s\) nosuch"):
+        allocator_names(None, skip="nosuch")
+    with pytest.raises(ValueError, match=r"^--snapshot-allocators: unknown allocator\(s\) x"):
+        allocator_names("x", option="--snapshot-allocators")
+    with pytest.raises(ValueError, match=r"^--allocators: no allocator left"):
+        allocator_names("qp", skip="qp")
