@@ -32,6 +32,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
+from time import perf_counter
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,7 @@ from .options import (
 )
 from .report import STATUS_HEADERS, format_table, percentile, status_columns, status_counts
 from .sweep import run_tasks
+from .valve_bench import load_average, pool_figures, print_pool, task_clock, task_times
 
 REFERENCE = "qp"
 """The exact allocator run as the reference when the run compares no exact allocator."""
@@ -188,8 +190,10 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
         ``times`` (s into the run), ``reference`` (objective and status of ``qp`` per
         problem when no allocator of the task is exact, else None), and per allocator
         lists over the problems: ``objective``, ``residual``, ``bound_violation``,
-        ``status``, ``time_s`` (``repeat`` per problem).
+        ``status``, ``time_s`` (``repeat`` per problem); ``task_wall_s``, ``task_cpu_s`` (the
+        whole task's wall and CPU time).
     """
+    start = task_clock()
     problems, times = record_problems(task)
     # nlp:* gets no thruster model here (unlike in the closed loop): every allocator
     # solves the same generalized problem, so that their objectives compare.
@@ -223,6 +227,7 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
                     entry["residual"].append(allocation.residual)
                     entry["bound_violation"].append(allocation.bound_violation)
                     entry["status"].append(allocation.status.value)
+    out.update(task_times(start))
     return out
 
 
@@ -355,14 +360,19 @@ def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequenc
                   overrides: Sequence[tuple[str, Any]] = (), budget_s: float,
                   search_budget_s: float, workers: int | None = None,
                   scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Record, solve and summarise (see :func:`summarize_snapshots`)."""
+    """Record, solve and summarise (see :func:`summarize_snapshots`; plus ``pool``, the
+    sweep's speed-up: :func:`benchmarks.valve_bench.pool_figures`)."""
     tasks = snapshot_tasks(names, scenarios, seeds, count=count, repeat=repeat,
                            duration=duration, params=params, overrides=overrides)
+    load, start = load_average(), perf_counter()
     results = run_tasks(snapshot_task, tasks, workers=workers, scheduler=scheduler,
                         description="snapshots", progress=progress)
-    return summarize_snapshots(tasks, results, budget_s=budget_s,
-                               search_budget_s=search_budget_s,
-                               gap_floor=settings()["snapshots"]["gap_floor"])
+    sweep_wall = perf_counter() - start
+    report = summarize_snapshots(tasks, results, budget_s=budget_s,
+                                 search_budget_s=search_budget_s,
+                                 gap_floor=settings()["snapshots"]["gap_floor"])
+    report["pool"] = pool_figures(results, sweep_wall, workers, scheduler, load)
+    return report
 
 
 def snapshots_header(report: dict[str, Any], scenarios: Sequence[str],
@@ -390,4 +400,5 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                            search_budget_s=1e-3 * args.search_budget_ms, workers=args.workers,
                            scheduler=args.scheduler, progress=args.progress)
     print_snapshots(report, snapshots_header(report, scenarios, args.seeds))
+    print_pool(report["pool"], "tasks")
     return report

@@ -14,8 +14,10 @@ whole run may take at most twice its allocator calls (issue 10).
 from __future__ import annotations
 
 import argparse
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from time import perf_counter, process_time
 from typing import Any
 
 import numpy as np
@@ -32,12 +34,14 @@ from .options import (
     settings,
 )
 from .report import STATUS_HEADERS, change_table, format_table, status_columns
-from .sweep import run_tasks
+from .sweep import default_workers, run_tasks
 
 TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
 """Wall-time targets of a 60 s run (s)."""
 ALLOCATOR_SHARE_TARGETS = {"qp": 2.0}
 """Targets of a run's wall time over the sum of its allocator calls (same run)."""
+POOL_EFFICIENCY_TARGET = 0.8
+"""Target of a sweep's speed-up per worker process (issue 10: >= 0.8 N on N workers)."""
 JOINTS = ("W1", "W2", "W3", "C1", "C2", "C3")
 VEHICLE = ("Fx", "Fy", "Mz")
 WEIGHT_NAMES = ("w_x", "w_y", "w_z", "w_phi", "w_theta", "w_psi",
@@ -73,6 +77,7 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
     """
     from models import load_params, simulate
 
+    start = task_clock()
     params = load_params(task.params, task.overrides)
     result = simulate(task.allocator, duration=task.duration, seed=task.seed, params=params,
                       search_period=task.search_period)
@@ -91,6 +96,7 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
         "series": {"time": result.time[keep], "valve_error_deg": result.valve_error_deg[keep],
                    "tau": result.tau[keep],
                    "weights": weights[keep] if has_weights else None},
+        **task_times(start),
     }
 
 
@@ -247,6 +253,80 @@ def print_valve(report: dict[str, Any]) -> None:
                              *status_columns(run["status_counts"])]
                             for name, entry in report["allocators"].items()
                             for run in entry["runs"]]))
+    if "pool" in report:
+        print_pool(report["pool"], "runs")
+
+
+def task_clock() -> tuple[float, float]:
+    """``(wall, CPU)`` seconds now, for a task's own time (:func:`pool_figures`)."""
+    return perf_counter(), process_time()
+
+
+def task_times(start: tuple[float, float]) -> dict[str, float]:
+    """A task's own ``task_wall_s`` and ``task_cpu_s`` since ``start`` (:func:`task_clock`)."""
+    wall, cpu = task_clock()
+    return {"task_wall_s": wall - start[0], "task_cpu_s": cpu - start[1]}
+
+
+def pool_figures(results: Sequence[dict[str, Any]], sweep_wall: float, workers: int | None,
+                 scheduler: str | None, load_before: float | None = None) -> dict[str, Any]:
+    """The speed-up of a sweep, measured in the same run.
+
+    ``speedup`` is the tasks' own CPU time summed (what one process on an idle core spends
+    on them: a task that waits for a core, on a shared machine, does not count its wait)
+    over the sweep's wall time (pool start-up, imbalance and result transfer included);
+    ``per_worker`` is that over the worker count ``N = min(workers, tasks)`` (None on a
+    Dask cluster, whose size is its own). ``tasks_wall_s`` (their wall times summed) is
+    larger than ``tasks_cpu_s`` when the machine was busy; ``per_worker`` is the product of
+    ``busy`` (the share of the sweep the workers spent in tasks: what the pool itself
+    loses to start-up, imbalance and transfer) and ``cpu_share`` (the share of the tasks'
+    wall time the machine gave them a core). ``load_before`` is the load average when the
+    sweep started (``os.getloadavg``).
+    """
+    tasks = len(results)
+    n = None if scheduler is not None else min(default_workers() if workers is None
+                                                else workers, max(tasks, 1))
+    cpu = float(sum(result["task_cpu_s"] for result in results))
+    wall = float(sum(result["task_wall_s"] for result in results))
+    speedup = cpu / sweep_wall if sweep_wall > 0 else float("nan")
+    per_worker = speedup / n if n else None
+    # per_worker = busy * cpu_share: how much of the sweep the workers spent in tasks
+    # (the pool's own cost: start-up, imbalance, transfer) times how much of their time
+    # in tasks the machine gave them a core.
+    busy = wall / (n * sweep_wall) if n and sweep_wall > 0 else None
+    cpu_share = cpu / wall if wall > 0 else float("nan")
+    return {"tasks": tasks, "workers": n, "scheduler": scheduler, "sweep_wall_s": sweep_wall,
+            "tasks_cpu_s": cpu, "tasks_wall_s": wall, "speedup": speedup,
+            "per_worker": per_worker, "busy": busy, "cpu_share": cpu_share,
+            "target_per_worker": POOL_EFFICIENCY_TARGET,
+            "met": None if per_worker is None or n == 1 else per_worker >= POOL_EFFICIENCY_TARGET,
+            "load_before": load_before, "cpus": os.cpu_count()}
+
+
+def load_average() -> float | None:
+    """The 1-minute load average (None where the platform has none)."""
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return None
+
+
+def print_pool(pool: dict[str, Any], what: str) -> None:
+    """One line: the sweep's wall time, its tasks' own CPU time, the speed-up per worker."""
+    where = (f"the Dask cluster at {pool['scheduler']}" if pool["scheduler"] is not None
+             else "this process" if pool["workers"] == 1
+             else f"{pool['workers']} worker processes")
+    load = ("" if pool["load_before"] is None else
+            f"; load average {pool['load_before']:.2f} on {pool['cpus']} CPUs before")
+    line = (f"\nsweep: {pool['tasks']} {what} on {where}: {pool['sweep_wall_s']:.2f} s wall; the "
+            f"{what}' own CPU time {pool['tasks_cpu_s']:.2f} s (wall {pool['tasks_wall_s']:.2f} s"
+            f"{load}): speed-up {pool['speedup']:.2f}")
+    if pool["per_worker"] is not None and pool["workers"] > 1:
+        line += (f" = {pool['per_worker']:.2f} N (target >= {pool['target_per_worker']:g} N: "
+                 f"{'met' if pool['met'] else 'MISSED'}) = workers busy "
+                 f"{100 * pool['busy']:.0f} % of the sweep x a core for "
+                 f"{100 * pool['cpu_share']:.0f} % of their task time")
+    print(line)
 
 
 def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
@@ -254,12 +334,16 @@ def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[in
               overrides: Sequence[tuple[str, Any]] = (), plots: str | None = None,
               workers: int | None = None, scheduler: str | None = None,
               progress: bool = True) -> dict[str, Any]:
-    """Run the sweep, write the figures, return the report (see :func:`summarize_valve`)."""
+    """Run the sweep, write the figures, return the report (see :func:`summarize_valve`;
+    plus ``pool``, :func:`pool_figures`)."""
     tasks = valve_tasks(names, scenarios, seeds, duration=duration,
                         search_period=search_period, params=params, overrides=overrides)
+    load, start = load_average(), perf_counter()
     results = run_tasks(valve_task, tasks, workers=workers, scheduler=scheduler,
                         description="valve runs", progress=progress)
+    sweep_wall = perf_counter() - start
     report, series = summarize_valve(tasks, results)
+    report["pool"] = pool_figures(results, sweep_wall, workers, scheduler, load)
     if plots is not None:
         from .plots import valve_figures
 
