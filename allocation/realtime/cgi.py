@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import lapack
 
-from ..base import Allocator, AllocatorTags, Outcome
+from ..base import Allocator, AllocatorTags, Outcome, norms
 from ..problem import ActuatorSet, AllocationProblem
 from ..result import Status
 from ..settings import RESIDUAL_TOL
@@ -85,12 +85,10 @@ def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, magnitude: np
 
     The closed form ``W^-1 A^T (A W^-1 A^T)^-1 r`` (one Cholesky solve of size ``m``)
     when it reproduces ``r`` to the demand tolerance; otherwise (free columns of lower
-    rank, or an ill-conditioned Gram matrix) ``W^-1/2 pinv(D A W^-1/2) D r`` (``D`` the
-    demand weights), the least ``tau^T W tau`` among the least-squares solutions, or the
-    closed form if that has the smaller weighted residual.
+    rank, or an ill-conditioned Gram matrix) ``wpi``'s robust forms on the free columns
+    (:func:`_least_squares_rule`).
     """
     _, y, status = lapack.dposv((A * inverse).dot(A.T), r)
-    closed = None
     if status == 0:
         closed = inverse * y.dot(A)
         miss = A.dot(closed)
@@ -99,24 +97,50 @@ def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, magnitude: np
         np.maximum(scale, np.abs(r), out=scale)
         if np.all(np.abs(miss) <= RESIDUAL_TOL * scale.max()):
             return closed
-    root = np.sqrt(inverse)
+    return _least_squares_rule(A, r, inverse, demand_weights)
+
+
+def _least_squares_rule(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
+                        demand_weights: np.ndarray | None) -> np.ndarray:
+    """The least ``tau^T W tau`` among the least-squares solutions of ``D A_f tau_f =
+    D r`` on the free columns (``inverse > 0``; ``D`` the demand weights, ones when
+    None), as ``wpi`` computes it when its closed form fails: on unit-norm columns, the
+    least-squares form, then the null-space form if that misses what is reachable."""
+    from ..wpi import weighted_pseudoinverse_lstsq, weighted_pseudoinverse_nullspace
+
+    free = inverse > 0
     rows, rhs = (A, r) if demand_weights is None else \
         (A * demand_weights[:, None], r * demand_weights)
-    least = root * np.linalg.lstsq(rows * root, rhs, rcond=None)[0]
-    if closed is not None and np.all(np.isfinite(closed)) and \
-            np.linalg.norm(rows.dot(closed) - rhs) < np.linalg.norm(rows.dot(least) - rhs):
-        return closed
-    return least
+    sub = rows[:, free]
+    scale = norms(sub)
+    scale[scale == 0] = 1.0
+    unit = sub / scale
+    weights = (1.0 / inverse[free]) / (scale / scale.max()) ** 2
+    x = np.zeros(A.shape[1])
+    x[free] = weighted_pseudoinverse_lstsq(unit, rhs, weights) / scale
+    miss = float(np.abs(rows.dot(x) - rhs).max())
+    if miss > RESIDUAL_TOL * max(float(np.abs(rhs).max()),
+                                 float((np.abs(rows).dot(np.abs(x))).max())):
+        other = np.zeros(A.shape[1])
+        other[free] = weighted_pseudoinverse_nullspace(unit, rhs, weights) / scale
+        if float(np.abs(rows.dot(other) - rhs).max()) < miss:
+            x = other
+    return x
 
 
 def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.ndarray, int]:
     """The cascaded generalized inverse's rounds (module docs) on ``problem`` with the
     diagonal weights ``weights`` (``(n,)``, positive).
 
+    Round 1 is ``wpi``'s answer with these weights
+    (:func:`~allocation.wpi.pseudoinverse_outcome`, dead actuators held) unless the
+    problem has ``demand_weights``, which then weigh the least-squares rounds (a demand
+    the free columns cannot produce) from the first.
+
     Parameters
     ----------
     problem : AllocationProblem
-        Read only; its ``demand_weights`` weigh the least-squares rounds.
+        Read only.
     weights : ndarray, shape (n,)
         Positive, finite (not checked here: the allocators validate them).
 
@@ -131,23 +155,22 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
     A, b, lower, upper = problem.A, problem.b, problem.lower, problem.upper
     magnitude = np.abs(A)
     inverse = 1.0 / weights
+    free = np.ones(problem.n, dtype=bool)
     if problem.any_fixed:
         free = ~problem.fixed
         inverse[~free] = 0.0
-        tau = np.where(free, 0.0, lower)
         if not free.any():
-            return tau, 0
-        demand = b - A.dot(tau)
+            return lower.copy(), 0
+    rounds = 1
+    if problem.demand_weights is None:
+        from ..wpi import pseudoinverse_outcome
+
+        candidate = pseudoinverse_outcome(problem, weights, {}).tau
     else:
-        free = np.ones(problem.n, dtype=bool)
-        tau = np.zeros(problem.n)
-        demand = b
-    rounds = 0
+        tau = np.where(free, 0.0, lower)
+        candidate = np.where(free, _free_solve(A, b - A.dot(tau), inverse, magnitude,
+                                               problem.demand_weights), tau)
     while True:
-        rounds += 1
-        candidate = _free_solve(A, demand, inverse, magnitude, problem.demand_weights)
-        if rounds > 1 or problem.any_fixed:
-            candidate = np.where(free, candidate, tau)
         tau = np.minimum(np.maximum(candidate, lower), upper)
         out = tau != candidate
         if not out.any():
@@ -156,7 +179,10 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
         if not free.any():
             return tau, rounds
         inverse[out] = 0.0
-        demand = b - A.dot(np.where(free, 0.0, tau))
+        rounds += 1
+        step = _free_solve(A, b - A.dot(np.where(free, 0.0, tau)), inverse, magnitude,
+                           problem.demand_weights)
+        candidate = np.where(free, step, tau)
 
 
 class CascadedGeneralizedInverse(Allocator):
