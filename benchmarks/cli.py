@@ -34,6 +34,9 @@ SUBCOMMANDS = {
                 "every allocator's runtime, statuses and gap on a seeded problem set "
                 "(--problems: uvms, bluerov2_heavy, hexarotor, families)"),
     "taguchi": ("benchmarks.taguchi_bench", "the paper's Taguchi search against the optimum"),
+    "study": ("benchmarks.study_bench",
+              "how robust the paper's claims are: a seeded Monte Carlo study over plausible "
+              "robots, plant errors and scenarios"),
 }
 _NOT_CONFIG = ("run", "json_path", "csv_path")
 # Output options checked before the run, and the option each error names.
