@@ -1,17 +1,23 @@
-"""``qp``: the fast exact default, DAQP's native API.
+"""``qp``: the fast exact default, a compiled active-set method with DAQP behind it.
 
-DAQP (a dual active-set method, exact for strictly convex QPs) is called directly:
-``daqp.solve(H, f, A, bupper, blower, sense)`` with ``H = 2 diag(c')`` (``c'``, the
-tie-break cost of :mod:`~allocation.qp.formulation`), the bounds as DAQP's simple
-bounds and the demand as equality rows; a ``warm_start`` is passed as DAQP's
-``primal_start`` (its nearly active bounds start the active set). Every result is
-checked (demand, bounds); otherwise :func:`~allocation.qp.formulation.recover`
-handles an unreachable demand (two stages), a rank-deficient ``A`` (row reduction)
-or a failure (bounded least squares, FAILED).
+Fast path: :mod:`allocation.qp.boxqp`, a dual Newton (active-set) method specialised to
+this problem class (diagonal cost ``c'``, the tie-break cost of
+:mod:`~allocation.qp.formulation`; box bounds; a few equality rows), compiled, with the
+duality-gap certificate of :mod:`allocation.qp.certificate` in the same call: OPTIMAL
+only when that gap proves it, for the true cost. An unreachable demand (the dual
+unbounded, or the method not finished) under the default demand policy goes to the
+compiled two stages (:func:`~allocation.qp.boxqp.least_residual_two_stage`: a bounded
+least squares whose optimality and the demand's unreachability are proven by the
+same kind of gap, then the least-cost point of what it reaches, certified): INFEASIBLE.
 
-A closed-form shortcut (the weighted pseudoinverse with ``c'`` as weights, exact when
-it keeps the bounds) was measured slower than DAQP here, which solves an
-unconstrained-optimal instance in a few microseconds: it is not used.
+Everything else (a result not certified, the ``direction`` policy, a demand the bounded
+least squares meets after all) goes to DAQP, the independent solver behind it:
+DAQP's native API ``daqp.solve(H, f, A, bupper, blower, sense)`` with ``H = 2
+diag(c')``, the bounds as DAQP's simple bounds and the demand as equality rows, through
+one ``daqp.Model`` workspace per problem shape. Every DAQP result is checked (demand,
+bounds, certificate); otherwise :func:`~allocation.qp.formulation.recover` handles an
+unreachable demand (two stages), a rank-deficient ``A`` (row reduction) or a failure
+(bounded least squares, FAILED), and a Clarabel rescue follows.
 """
 
 from __future__ import annotations
@@ -23,12 +29,22 @@ from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import RESIDUAL_TOL, solver_settings
+from .boxqp import SOLVED, least_residual_two_stage, solve_certified
 from .certificate import certifies
 from .formulation import recover, tie_break_cost
 from .kkt import clip_certify_measure
 
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
+_ONES: dict[int, np.ndarray] = {}  # read-only unit demand weights per m (one kernel type)
+
+
+def _unit_weights(m: int) -> np.ndarray:
+    weights = _ONES.get(m)
+    if weights is None:
+        weights = _ONES[m] = np.ones(m)
+        weights.setflags(write=False)
+    return weights
 
 
 def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
@@ -53,27 +69,28 @@ def solve_daqp(problem: AllocationProblem, warm_start: np.ndarray | None = None,
 
 
 class FastQP(Allocator):
-    """The exact allocation QP by DAQP's native API (module docs).
+    """The exact allocation QP: the compiled active-set method first, DAQP behind it
+    (module docs); ``info["path"]`` says which answered (``"boxqp"``, ``"daqp.Model"``,
+    ``"daqp.solve"``, ``"scaled"``, ``"qp:clarabel after daqp was not certified"``).
 
-    One ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface DAQP
-    recommends for real-time use: set up once, then per call only ``A`` and the bounds
-    are updated (and ``H`` when the cost changes), with no heap allocation in DAQP.
-    Each update passes a fresh (empty) working set, but the workspace still keeps state
-    between calls (the iteration counts of one problem solved twice differ; its ``tau``
-    agrees to round-off only, up to 2.4e-10 of the largest entry seen), so results are
-    repeatable to round-off, not bit for bit. A warm start from the previous call's
-    active set has returned a non-optimal point flagged optimal (see ``tests``): no
-    result is taken on DAQP's word, the duality-gap certificate decides, and
-    ``warm_start`` is ignored. If the workspace solve fails, a fresh ``daqp.solve`` and then
+    DAQP keeps one ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface
+    DAQP recommends for real-time use: set up once, then per call only ``A`` and the
+    bounds are updated (and ``H`` when the cost changes). Each update passes a fresh
+    (empty) working set, but the workspace still keeps state between calls (the
+    iteration counts of one problem solved twice differ; its ``tau`` agrees to round-off
+    only, up to 2.4e-10 of the largest entry seen), so results are repeatable to
+    round-off, not bit for bit. A warm start from the previous call's active set has
+    returned a non-optimal point flagged optimal (see ``tests``): no result is taken on
+    a solver's word, the duality-gap certificate decides, and ``warm_start`` is ignored.
+    If the workspace solve fails, a fresh ``daqp.solve`` and then
     :func:`~allocation.qp.formulation.recover` follow; if DAQP still fails on a
     reachable demand (it has been seen to report a degenerate feasible problem
-    infeasible), ``qp:clarabel`` (interior point, with the active-set polish) solves
-    it: ``info["path"]`` says which.
+    infeasible), ``qp:clarabel`` (interior point, with the active-set polish) solves it.
 
     Parameters
     ----------
     **settings
-        DAQP settings (``primal_tol``, ``iter_limit``, ...).
+        DAQP settings (``primal_tol``, ``iter_limit``, ...), for the DAQP path.
     """
 
     name = "qp"
@@ -89,6 +106,44 @@ class FastQP(Allocator):
         self._rescue = None
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
+        actuators = problem.actuators
+        tau = np.empty(actuators.n)
+        flag, iterations, residual, scale, objective, proven = solve_certified(
+            problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
+            problem.upper, tau)
+        if proven:
+            tolerance = RESIDUAL_TOL * scale
+            if residual <= tolerance:
+                return Outcome(tau, Status.OPTIMAL, {"solver": "qp", "path": "boxqp",
+                                                     "iterations": iterations},
+                               residual, 0.0, objective, tolerance, True)
+        if flag != 1 and problem.demand_policy == "least_residual":
+            outcome = self._two_stage(problem, tau)
+            if outcome is not None:
+                return outcome
+        return self._solve_daqp(problem, warm_start)
+
+    def _two_stage(self, problem: AllocationProblem, start: np.ndarray) -> Outcome | None:
+        """The compiled two stages from the dual method's last point, or None when they
+        do not prove the demand unreachable and certify stage two."""
+        actuators = problem.actuators
+        weights = problem.demand_weights
+        if weights is None:
+            weights = _unit_weights(problem.m)
+        least_squares, tau = np.empty(actuators.n), np.empty(actuators.n)
+        code, least, residual, _, objective = least_residual_two_stage(
+            problem.A, problem.b, weights, actuators.tie_break_cost, actuators.cost,
+            problem.lower, problem.upper, start, least_squares, tau)
+        if code != SOLVED:
+            return None
+        info = {"solver": "qp", "path": "boxqp", "stage": "two-stage",
+                "least_residual": least, "stage_two": "solved, certified"}
+        return Outcome(tau, Status.INFEASIBLE, info, residual, 0.0, objective, None, True)
+
+    def _solve_daqp(self, problem: AllocationProblem,
+                    warm_start: np.ndarray | None) -> Outcome:
+        """DAQP's workspace, then :func:`~allocation.qp.formulation.recover`, then the
+        Clarabel rescue (the class docs)."""
         tau, info = self._workspace(problem).solve(problem)
         if tau is None:
             tau, info = self._daqp(problem, None)

@@ -1,0 +1,971 @@
+"""``boxqp``: a compiled active-set solver of the allocation QP class, and its two stages.
+
+The problem class: a diagonal, strictly positive cost (the tie-break cost ``h = c'``),
+box bounds and a few equality rows::
+
+    minimise    sum_i h_i tau_i^2
+    subject to  A tau = b,  lower <= tau <= upper
+
+Dual Newton (:func:`dual_newton`)
+    The dual function ``g(y) = -b^T y + sum_i min_{l_i <= t <= u_i} (h_i t^2 + s_i t)``,
+    ``s = A^T y``, is concave, once differentiable and piecewise quadratic in the ``m``
+    multipliers alone: its gradient is ``A t(y) - b`` with ``t_i(y) = clip(-s_i / (2 h_i),
+    l_i, u_i)`` and its (generalized) Hessian ``-A_F D_F A_F^T`` over the free set ``F``
+    (the actuators not clipped), ``D = diag(1 / (2 h))``. Newton steps with an exact
+    line search along the piecewise-linear directional derivative (its breakpoints are
+    where an actuator reaches or leaves a bound) maximise ``g``: the free set is the
+    active set, every step changes it as far as the line search allows, and on the
+    right one a full step solves the problem. ``tau = t(y)`` keeps the bounds exactly by
+    construction; ``A tau = b`` is met to round-off at the maximiser. The Hessian is
+    solved diagonally scaled (unit diagonal) with a ``1e-12`` regularisation, so that
+    a rank-deficient free set (fewer free actuators than rows, dependent rows) still
+    gives an ascent direction. An unbounded dual (a line search with no maximiser) is a
+    ray ``p`` with ``p^T b > max_box p^T A tau``: the demand is unreachable.
+
+Least residual (:func:`bounded_least_squares`)
+    Stage one of an unreachable demand: ``argmin ||W (A tau - b)||_2`` over the box
+    (``W = diag(demand_weights)``), by the active-set method of Stark and Parker (BVLS)
+    on unit-norm columns, least squares by Householder QR with column pivoting (rank
+    revealing: dependent and duplicate columns), dead actuators and zero columns held.
+
+Stage two (:func:`least_residual_two_stage`)
+    With ``rho = b - A tau_1`` and ``w = W^2 rho``, ``w^T A tau <= sigma =
+    sum_i max(l_i a_i, u_i a_i)`` (``a = A^T w``) for every ``tau`` in the box, so
+    ``||W (A tau - b)||_2 >= (w^T b - sigma) / ||W rho||_2``: a lower bound that equals
+    the residual at the least-squares point (a duality gap of stage one, checked; it also
+    proves the demand unreachable). Every ``tau`` that reaches ``A tau_1`` keeps the
+    actuators with ``a_i != 0`` on the bound ``tau_1`` holds; the rest solve a reduced
+    problem of the same class (rows reduced to an orthonormal basis of the range of
+    their columns) by :func:`dual_newton`, and its multipliers plus ``lambda w`` (the
+    pinned actuators' multipliers signed by the choice of ``lambda``) certify the result
+    for the stage-two demand ``A tau_1`` with the true cost
+    (:mod:`allocation.qp.certificate`).
+
+Everything here is compiled (numba, ``cache=True``) and loaded by
+:func:`compile_kernels` (which :meth:`allocation.base.Allocator.warm_up` calls through
+:func:`allocation.qp.certificate.compile_kernels` for exact allocators).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..settings import RESIDUAL_TOL
+from .certificate import duality_gap, gap_allowance, without_free_slopes
+
+_EPS = 2.220446049250313e-16
+#: A result is accepted when its residual is this far inside the demand tolerance.
+_ACCEPT = 0.1 * RESIDUAL_TOL
+#: Rank threshold of the pivoted QR on unit-norm columns.
+_RANK_TOL = 1e-11
+
+# Outcome codes of least_residual_two_stage.
+SOLVED = 1        # unreachable, both stages solved, stage two certified
+REACHABLE = 2     # the bounded least squares meets the demand: not unreachable
+UNPROVEN = 0      # something did not check out: leave it to the general path
+
+
+@njit(cache=True, error_model="numpy")
+def _line_search(s, v, h, lower, upper, psi0, pb, ev_alpha, ev_slope, ev_count, order):
+    """The exact line search of :func:`dual_newton` along ``p`` (``v = A^T p``): the
+    least ``alpha >= 0`` where ``psi(alpha) = p^T grad g(y + alpha p)`` (non-increasing,
+    piecewise linear, ``psi(0) = psi0 > 0``) reaches 0.
+
+    Returns (alpha, psi left at alpha, size of psi's terms, unbounded): ``unbounded``
+    when no actuator is free beyond the last breakpoint (then ``alpha`` is that
+    breakpoint and psi, evaluated afresh from ``pb = p^T b``, is constant beyond it:
+    positive on a ray, zero up to round-off on a plateau of maximisers)."""
+    n = s.shape[0]
+    events = 0
+    active = 0
+    slope = 0.0
+    for i in range(n):
+        vi = v[i]
+        if vi == 0.0 or lower[i] == upper[i]:
+            continue  # constant along the line (dead actuators never move)
+        two_h = 2.0 * h[i]
+        weight = vi * vi / two_h
+        at_lower = (-two_h * lower[i] - s[i]) / vi  # alpha where the unclipped t hits a bound
+        at_upper = (-two_h * upper[i] - s[i]) / vi
+        if vi > 0.0:  # the unclipped t decreases: from above upper to below lower
+            enter, leave = at_upper, at_lower
+        else:
+            enter, leave = at_lower, at_upper
+        if enter <= 0.0 and leave > 0.0:
+            active += 1
+            slope -= weight
+        if enter > 0.0 and enter < np.inf:
+            ev_alpha[events] = enter
+            ev_slope[events] = -weight
+            ev_count[events] = 1
+            events += 1
+        if leave > 0.0 and leave < np.inf:
+            ev_alpha[events] = leave
+            ev_slope[events] = weight
+            ev_count[events] = -1
+            events += 1
+    for k in range(events):  # insertion sort of at most 2 n breakpoints
+        order[k] = k
+        j = k
+        while j > 0 and ev_alpha[order[j - 1]] > ev_alpha[order[j]]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+    alpha = 0.0
+    psi = psi0
+    for k in range(events):
+        e = order[k]
+        step = ev_alpha[e] - alpha
+        following = psi + slope * step
+        if following <= 0.0:
+            return alpha + psi / (-slope), 0.0, 0.0, False
+        psi = following
+        alpha = ev_alpha[e]
+        slope += ev_slope[e]
+        active += ev_count[e]
+        if active == 0:
+            slope = 0.0  # exactly: no actuator left free along the ray
+    if active > 0 and slope < 0.0:
+        return alpha + psi / (-slope), 0.0, 0.0, False
+    # No actuator becomes free again: psi keeps its last value for ever, evaluated
+    # afresh (the walk's sum cancels): p^T (A t(inf) - b) = sum_i v_i t_i(inf) - p^T b.
+    # Its terms' size tells a ray (the demand unreachable) from round-off on a plateau.
+    left = -pb
+    size = abs(pb)
+    for i in range(n):
+        vi = v[i]
+        if vi == 0.0:
+            continue
+        if lower[i] == upper[i]:
+            end = lower[i]
+        elif vi > 0.0:
+            end = lower[i]
+        else:
+            end = upper[i]
+        left += vi * end
+        size += abs(vi * end)
+    return alpha, left, size, True
+
+
+@njit(cache=True, error_model="numpy")
+def _face_solve(A, b, root, free, tau, Bt, beta, diagonal, row_norm, perm, u, y_face,
+                x_face, v, w, z) -> int:
+    """The optimum of the face ``free`` (the others held at ``tau``): ``min sum h tau_F^2``
+    subject to ``A_F tau_F = b - A_B tau_B``, by Householder QR with column pivoting of
+    ``B^T``, ``B = A_F D_F^(1/2)`` (``root = sqrt(D) = 1 / sqrt(2 h)``) with unit-norm
+    rows (rows with no free actuator, or dependent on the others, dropped).
+    ``x_face[i]`` receives ``tau_i`` for the free ``i`` (``root_i (Q v)_i``: no
+    cancellation, whatever the spread of ``h``), ``y_face`` the multipliers (0 on
+    dropped rows). ``Bt`` ``(>= k, m)``, the rest work vectors. Returns the rank."""
+    m, n = A.shape
+    k = 0
+    for i in range(n):
+        if free[i]:
+            k += 1
+    # Bt (k, m): column r is row r of A over the free actuators, times root.
+    for r in range(m):
+        acc = b[r]
+        c = 0
+        total = 0.0
+        for i in range(n):
+            if free[i]:
+                value = A[r, i] * root[i]
+                Bt[c, r] = value
+                total += value * value
+                c += 1
+            else:
+                acc -= A[r, i] * tau[i]
+        perm[r] = r
+        if total > 0.0:
+            norm = np.sqrt(total)
+            row_norm[r] = norm
+            for c in range(k):
+                Bt[c, r] /= norm
+            u[r] = acc / norm
+        else:
+            row_norm[r] = 0.0
+            u[r] = acc
+    rank = 0
+    for j in range(min(k, m)):
+        best = -1
+        best_norm = 0.0
+        for r in range(j, m):
+            col = perm[r]
+            if row_norm[col] == 0.0:
+                continue
+            acc = 0.0
+            for c in range(j, k):
+                acc += Bt[c, col] * Bt[c, col]
+            if acc > best_norm:
+                best, best_norm = r, acc
+        if best < 0 or best_norm <= 1e-24:
+            break
+        perm[j], perm[best] = perm[best], perm[j]
+        col = perm[j]
+        norm = np.sqrt(best_norm)
+        alpha = -norm if Bt[j, col] >= 0.0 else norm
+        Bt[j, col] -= alpha
+        vv = 0.0
+        for c in range(j, k):
+            vv += Bt[c, col] * Bt[c, col]
+        beta[j] = 2.0 / vv
+        for r in range(j + 1, m):
+            other = perm[r]
+            dot = 0.0
+            for c in range(j, k):
+                dot += Bt[c, col] * Bt[c, other]
+            factor = beta[j] * dot
+            for c in range(j, k):
+                Bt[c, other] -= factor * Bt[c, col]
+        diagonal[j] = alpha  # R[j, j]; column j below the diagonal holds the vector
+        rank += 1
+    # R^T v = u (permuted), R[q, j] = Bt[q, perm[j]] above the diagonal.
+    for j in range(rank):
+        acc = u[perm[j]]
+        for q in range(j):
+            acc -= Bt[q, perm[j]] * v[q]
+        v[j] = acc / diagonal[j]
+    # Multipliers: y_perm = -R^-1 v (dropped rows 0), unscaled by the row norms.
+    for j in range(rank - 1, -1, -1):
+        acc = v[j]
+        for q in range(j + 1, rank):
+            acc -= Bt[j, perm[q]] * w[q]
+        w[j] = acc / diagonal[j]
+    for r in range(m):
+        y_face[r] = 0.0
+    for j in range(rank):
+        y_face[perm[j]] = -w[j] / row_norm[perm[j]]
+    # tau_F = root * Q [v; 0], Q = H_0 ... H_(rank-1).
+    for c in range(k):
+        z[c] = v[c] if c < rank else 0.0
+    for j in range(rank - 1, -1, -1):
+        col = perm[j]
+        dot = 0.0
+        for c in range(j, k):
+            dot += Bt[c, col] * z[c]
+        factor = beta[j] * dot
+        for c in range(j, k):
+            z[c] -= factor * Bt[c, col]
+    c = 0
+    for i in range(n):
+        if free[i]:
+            x_face[i] = z[c] * root[i]
+            c += 1
+    return rank
+
+
+@njit(cache=True, error_model="numpy")
+def _range_basis(A, free, U, work) -> int:
+    """``U[:, :rank]`` := an orthonormal basis of the range of the free columns of ``A``
+    (Gram-Schmidt, twice; columns within ``1e-10`` of the span of the others dropped).
+    Returns the rank."""
+    m, n = A.shape
+    basis = 0
+    for i in range(n):
+        if not free[i] or basis == m:
+            continue
+        top = 0.0
+        for r in range(m):
+            top = max(top, abs(A[r, i]))
+        if top == 0.0:
+            continue
+        size = 0.0
+        for r in range(m):
+            work[r] = A[r, i] / top
+            size += work[r] * work[r]
+        _project_out(U, basis, work)
+        left = 0.0
+        for r in range(m):
+            left += work[r] * work[r]
+        if left > 1e-20 * size:
+            left = np.sqrt(left)
+            for r in range(m):
+                U[r, basis] = work[r] / left
+            basis += 1
+    return basis
+
+
+@njit(cache=True, error_model="numpy")
+def _project_out(U, basis, vector) -> None:
+    """``vector`` minus its part in the range of ``U[:, :basis]`` (orthonormal), twice."""
+    m = vector.shape[0]
+    for _ in range(2):
+        for j in range(basis):
+            dot = 0.0
+            for r in range(m):
+                dot += U[r, j] * vector[r]
+            for r in range(m):
+                vector[r] -= dot * U[r, j]
+
+
+@njit(cache=True, error_model="numpy")
+def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, y: np.ndarray, tau: np.ndarray,
+                max_iter: int) -> tuple[int, int]:
+    """Maximise the dual of ``min sum h tau^2, A tau = b, lower <= tau <= upper``
+    (module docs) from the multipliers ``y`` (updated in place); ``tau`` receives the
+    point, always inside the bounds.
+
+    Every iteration solves the current face (:func:`_face_solve`); when that point keeps
+    its bounds and the held actuators' multipliers have the right signs it is the
+    optimum, returned with its multipliers (on a face whose free columns do not span the
+    rows, the multipliers outside their range are ``y``'s). Otherwise a step towards the
+    face's multipliers (or, when the demand has a part outside that range, along it),
+    with the exact line search.
+
+    Returns (flag, iterations): flag 1 when ``max |A tau - b|`` is within a tenth of
+    the demand tolerance (``1e-9`` of ``max(max |b|, max_p sum_i |A_pi tau_i|)``), -1
+    when the dual is unbounded (the demand is unreachable), 0 otherwise (iteration
+    limit, a singular step: not solved)."""
+    m, n = A.shape
+    # One buffer for every work vector (numba allocates each array on the heap).
+    work = np.empty(9 * n + 12 * m + m * m + n * m)
+    s, v, root, x_face, z = work[:n], work[n:2 * n], work[2 * n:3 * n], \
+        work[3 * n:4 * n], work[4 * n:5 * n]
+    ev_alpha, ev_slope = work[5 * n:7 * n], work[7 * n:9 * n]
+    o = 9 * n
+    grad, rhs, q, p, u, y_face = work[o:o + m], work[o + m:o + 2 * m], \
+        work[o + 2 * m:o + 3 * m], work[o + 3 * m:o + 4 * m], work[o + 4 * m:o + 5 * m], \
+        work[o + 5 * m:o + 6 * m]
+    beta, diagonal, row_norm, vt, wt = work[o + 6 * m:o + 7 * m], \
+        work[o + 7 * m:o + 8 * m], work[o + 8 * m:o + 9 * m], work[o + 9 * m:o + 10 * m], \
+        work[o + 10 * m:o + 11 * m]
+    o += 12 * m
+    U = work[o:o + m * m].reshape((m, m))
+    Bt = work[o + m * m:o + m * m + n * m].reshape((n, m))
+    ints = np.empty(5 * n + m, dtype=np.int64)
+    ev_count, order, free, perm = ints[:2 * n], ints[2 * n:4 * n], ints[4 * n:5 * n], \
+        ints[5 * n:]
+    demand = 0.0
+    for r in range(m):
+        demand = max(demand, abs(b[r]))
+    for i in range(n):
+        root[i] = 1.0 / np.sqrt(2.0 * h[i])
+    iterations = 0
+    previous = np.inf
+    while True:
+        for i in range(n):
+            acc = 0.0
+            for r in range(m):
+                acc += A[r, i] * y[r]
+            s[i] = acc
+            raw = -acc / (2.0 * h[i])
+            free[i] = lower[i] < raw and raw < upper[i]
+            tau[i] = min(max(raw, lower[i]), upper[i])
+        residual = 0.0
+        size = demand
+        for r in range(m):
+            acc = -b[r]
+            terms = 0.0
+            for i in range(n):
+                term = A[r, i] * tau[i]
+                acc += term
+                terms += abs(term)
+            grad[r] = acc
+            residual = max(residual, abs(acc))
+            size = max(size, terms)
+        if not residual <= 1e300:
+            return 0, iterations  # NaN or overflow: no answer here
+        if residual <= 4.0 * _EPS * size:
+            return 1, iterations  # round-off: nothing left to gain (also b = 0, tau = 0)
+        accepted = residual <= _ACCEPT * size
+        # The face's own optimum, and whether it is the problem's.
+        rank = _face_solve(A, b, root, free, tau, Bt, beta, diagonal, row_norm, perm, u,
+                           y_face, x_face, vt, wt, z)
+        basis = 0
+        if rank < m:
+            # The face's free columns do not span the rows: its multipliers are unique
+            # only in the range of those columns (U, orthonormal); outside it they are
+            # taken from y, whose held actuators have the right signs by construction.
+            basis = _range_basis(A, free, U, q)
+            for r in range(m):
+                rhs[r] = y[r] - y_face[r]
+            _project_out(U, basis, rhs)
+            for r in range(m):
+                y_face[r] += rhs[r]
+        xmax = 0.0
+        for i in range(n):
+            if free[i]:
+                xmax = max(xmax, abs(x_face[i]))
+        inside = True   # the face's point keeps its bounds
+        optimal = True  # and the face's multipliers have the held actuators' signs
+        for i in range(n):
+            if free[i]:
+                width = 1e-10 * abs(x_face[i]) + 1e-13 * xmax
+                if x_face[i] < lower[i] - width or x_face[i] > upper[i] + width:
+                    inside = False
+                    break
+            elif optimal and lower[i] != upper[i]:
+                # z_i = -(2 h_i tau_i + a_i^T y): >= 0 at an upper bound, <= 0 at a lower.
+                slope = 2.0 * h[i] * tau[i]
+                magnitude = abs(slope)
+                for r in range(m):
+                    slope += A[r, i] * y_face[r]
+                    magnitude += abs(A[r, i] * y_face[r])
+                if (tau[i] == upper[i] and slope > 1e-9 * magnitude) or \
+                        (tau[i] == lower[i] and slope < -1e-9 * magnitude):
+                    optimal = False
+        if inside and optimal:
+            face_residual = 0.0
+            face_size = demand
+            for r in range(m):
+                acc = -b[r]
+                terms = 0.0
+                for i in range(n):
+                    value = x_face[i] if free[i] else tau[i]
+                    value = min(max(value, lower[i]), upper[i])
+                    acc += A[r, i] * value
+                    terms += abs(A[r, i] * value)
+                face_residual = max(face_residual, abs(acc))
+                face_size = max(face_size, terms)
+            if face_residual <= _ACCEPT * face_size:
+                for i in range(n):
+                    if free[i]:
+                        tau[i] = min(max(x_face[i], lower[i]), upper[i])
+                for r in range(m):
+                    y[r] = y_face[r]
+                return 1, iterations
+        if iterations >= max_iter or (accepted and residual > 0.25 * previous):
+            return (1 if accepted else 0), iterations
+        previous = residual
+        for r in range(m):
+            p[r] = y_face[r] - y[r]
+        if rank < m:
+            # If the demand has a part outside the free columns' range, the dual rises
+            # linearly along it (no curvature) until a held actuator is freed: go that
+            # way (steepest ascent in that subspace).
+            for r in range(m):
+                rhs[r] = grad[r]
+            _project_out(U, basis, rhs)
+            outside = 0.0
+            for r in range(m):
+                outside = max(outside, abs(rhs[r]))
+            if outside > 1e-3 * _ACCEPT * size:
+                for r in range(m):
+                    p[r] = rhs[r]
+        psi0 = 0.0
+        pb = 0.0
+        for r in range(m):
+            psi0 += p[r] * grad[r]
+            pb += p[r] * b[r]
+        if not psi0 > 0.0:
+            return (1 if accepted else 0), iterations
+        for i in range(n):
+            acc = 0.0
+            magnitude = 0.0
+            for r in range(m):
+                acc += A[r, i] * p[r]
+                magnitude += abs(A[r, i] * p[r])
+            # A slope change below round-off is none (a free actuator along a direction
+            # orthogonal to its column must not bend the line search).
+            v[i] = acc if abs(acc) > 1e-13 * magnitude else 0.0
+        alpha, left, terms, unbounded = _line_search(s, v, h, lower, upper, psi0, pb,
+                                                     ev_alpha, ev_slope, ev_count, order)
+        if unbounded and left > 1e-10 * terms:
+            return -1, iterations
+        if not alpha > 0.0 or not alpha < np.inf:
+            return (1 if accepted else 0), iterations
+        for r in range(m):
+            y[r] += alpha * p[r]
+        iterations += 1
+
+
+@njit(cache=True, error_model="numpy")
+def _certified(A, b, cost, tau, y, lower, upper) -> tuple[float, float, float, bool]:
+    """(``max |A tau - b|``, its tolerance's scale, ``sum cost tau^2``, whether ``y``,
+    with the slopes of free zero-cost actuators projected out or as it is, certifies
+    ``tau`` by the duality gap of :mod:`allocation.qp.certificate`); ``tau`` must keep
+    the bounds."""
+    m, n = A.shape
+    worst = 0.0
+    scale = 0.0
+    for r in range(m):
+        row = -b[r]
+        scale = max(scale, abs(b[r]))
+        terms = 0.0
+        for i in range(n):
+            row += A[r, i] * tau[i]
+            terms += abs(A[r, i] * tau[i])
+        if row != row:
+            return np.inf, 0.0, np.inf, False
+        worst = max(worst, abs(row))
+        scale = max(scale, terms)
+    allowance, objective = gap_allowance(A, b, cost, tau)
+    if objective == 0.0 and allowance == 0.0:
+        return worst, scale, objective, True  # every costed effort zero: f = 0 <= f*
+    projected = without_free_slopes(A, cost, tau, lower, upper, y, 1e-9)
+    if duality_gap(A, b, cost, tau, projected, lower, upper) <= allowance:
+        return worst, scale, objective, True
+    return worst, scale, objective, duality_gap(A, b, cost, tau, y, lower, upper) <= allowance
+
+
+@njit(cache=True, error_model="numpy")
+def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
+                 upper: np.ndarray, y: np.ndarray, tau: np.ndarray,
+                 max_iter: int) -> tuple[int, int]:
+    """:func:`dual_newton` in unit-norm columns when the column norms spread over more
+    than three decades (an exact change of variables, ``x_i = |a_i| tau_i``: the multipliers
+    are the same; columns over many decades otherwise leave ``t(y)`` at the mercy of
+    round-off in ``y``); ``tau`` is mapped back and clipped to the original bounds."""
+    m, n = A.shape
+    norm = np.empty(n)
+    smallest = np.inf
+    largest = 0.0
+    for i in range(n):
+        top = 0.0
+        for r in range(m):
+            top = max(top, abs(A[r, i]))
+        acc = 0.0
+        if top > 0.0:
+            for r in range(m):
+                acc += (A[r, i] / top) ** 2
+        norm[i] = top * np.sqrt(acc)
+        if norm[i] > 0.0:
+            smallest = min(smallest, norm[i])
+            largest = max(largest, norm[i])
+    if not largest > 1e3 * smallest:
+        return dual_newton(A, b, h, lower, upper, y, tau, max_iter)
+    work = np.empty(m * n + 3 * n)
+    As = work[:m * n].reshape((m, n))
+    hs, ls, us = work[m * n:m * n + n], work[m * n + n:m * n + 2 * n], work[m * n + 2 * n:]
+    for i in range(n):
+        c = norm[i] if norm[i] > 0.0 else 1.0
+        for r in range(m):
+            As[r, i] = A[r, i] / c
+        hs[i] = h[i] / (c * c)
+        ls[i] = lower[i] * c
+        us[i] = upper[i] * c
+        if lower[i] == upper[i]:
+            us[i] = ls[i]
+    flag, iterations = dual_newton(As, b, hs, ls, us, y, tau, max_iter)
+    for i in range(n):
+        c = norm[i] if norm[i] > 0.0 else 1.0
+        tau[i] = min(max(tau[i] / c, lower[i]), upper[i])
+    return flag, iterations
+
+
+@njit(cache=True, error_model="numpy")
+def solve_certified(A: np.ndarray, b: np.ndarray, h: np.ndarray, cost: np.ndarray,
+                    lower: np.ndarray, upper: np.ndarray,
+                    tau: np.ndarray) -> tuple[int, int, float, float, float, bool]:
+    """:func:`solve_scaled` from ``y = 0`` with the tie-break cost ``h``, then the
+    certificate with the true ``cost``, in one compiled call; ``tau`` receives the
+    point (inside the bounds).
+
+    Returns (flag, iterations, ``max |A tau - b|``, its tolerance's scale (times the
+    residual tolerance: the demand tolerance), objective, proven)."""
+    m, n = A.shape
+    y = np.zeros(m)
+    flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n)
+    if flag != 1:
+        return flag, iterations, np.inf, 0.0, np.inf, False
+    residual, scale, objective, proven = _certified(A, b, cost, tau, y, lower, upper)
+    return flag, iterations, residual, scale, objective, proven
+
+
+# -- stage one: the bounded least squares -----------------------------------------------
+
+
+@njit(cache=True, error_model="numpy")
+def _least_squares(C, columns, k, target, z, Q, rhs, perm) -> int:
+    """``z[columns[:k]]`` := a least-squares solution of ``C[:, columns[:k]] z = target``
+    (basic: Householder QR with column pivoting, columns beyond the numerical rank set
+    to 0; ``C`` has unit-norm columns). Returns the rank."""
+    m = C.shape[0]
+    for c in range(k):
+        perm[c] = columns[c]
+        for r in range(m):
+            Q[r, c] = C[r, columns[c]]
+    for r in range(m):
+        rhs[r] = target[r]
+    rank = 0
+    for j in range(min(m, k)):
+        best = -1
+        best_norm = 0.0
+        for c in range(j, k):
+            acc = 0.0
+            for r in range(j, m):
+                acc += Q[r, c] * Q[r, c]
+            if acc > best_norm:
+                best, best_norm = c, acc
+        if best < 0 or best_norm <= _RANK_TOL * _RANK_TOL:
+            break
+        if best != j:
+            for r in range(m):
+                Q[r, j], Q[r, best] = Q[r, best], Q[r, j]
+            perm[j], perm[best] = perm[best], perm[j]
+        norm = np.sqrt(best_norm)
+        alpha = -norm if Q[j, j] >= 0.0 else norm
+        Q[j, j] -= alpha  # v = Q[j:, j], Householder vector
+        vv = 0.0
+        for r in range(j, m):
+            vv += Q[r, j] * Q[r, j]
+        for c in range(j + 1, k):
+            dot = 0.0
+            for r in range(j, m):
+                dot += Q[r, j] * Q[r, c]
+            factor = 2.0 * dot / vv
+            for r in range(j, m):
+                Q[r, c] -= factor * Q[r, j]
+        dot = 0.0
+        for r in range(j, m):
+            dot += Q[r, j] * rhs[r]
+        factor = 2.0 * dot / vv
+        for r in range(j, m):
+            rhs[r] -= factor * Q[r, j]
+        Q[j, j] = alpha
+        rank += 1
+    for c in range(rank, k):
+        z[perm[c]] = 0.0
+    for i in range(rank - 1, -1, -1):
+        acc = rhs[i]
+        for c in range(i + 1, rank):
+            acc -= Q[i, c] * z[perm[c]]
+        z[perm[i]] = acc / Q[i, i]
+    return rank
+
+
+@njit(cache=True, error_model="numpy")
+def bounded_least_squares(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
+                          lower: np.ndarray, upper: np.ndarray, start: np.ndarray,
+                          tau: np.ndarray) -> bool:
+    """``tau`` := ``argmin ||diag(weights) (A tau - b)||_2`` over the bounds (module docs),
+    from ``start`` (clipped to the bounds); False if the iteration limit is reached
+    (``tau`` then keeps the bounds but need not be optimal)."""
+    m, n = A.shape
+    C = np.empty((m, n))
+    norm = np.zeros(n)
+    low = np.empty(n)
+    high = np.empty(n)
+    x = np.zeros(n)
+    state = np.zeros(n, dtype=np.int64)  # 0 free, -1 lower, 1 upper, 2 held
+    target = np.empty(m)
+    for r in range(m):
+        target[r] = weights[r] * b[r]
+    for i in range(n):
+        top = 0.0
+        for r in range(m):
+            C[r, i] = weights[r] * A[r, i]
+            top = max(top, abs(C[r, i]))
+        if top > 0.0:
+            acc = 0.0
+            for r in range(m):
+                acc += (C[r, i] / top) ** 2
+            norm[i] = top * np.sqrt(acc)
+        if lower[i] == upper[i] or not norm[i] > 0.0:
+            state[i] = 2
+            tau[i] = lower[i] if lower[i] == upper[i] else min(max(0.0, lower[i]), upper[i])
+            for r in range(m):
+                target[r] -= C[r, i] * tau[i]
+            continue
+        for r in range(m):
+            C[r, i] /= norm[i]
+        low[i] = lower[i] * norm[i]
+        high[i] = upper[i] * norm[i]
+        x[i] = min(max(start[i] * norm[i], low[i]), high[i])
+        if not np.isfinite(x[i]):
+            x[i] = min(max(0.0, low[i]), high[i])
+        state[i] = -1 if x[i] <= low[i] else (1 if x[i] >= high[i] else 0)
+        if low[i] == -np.inf and high[i] == np.inf:
+            state[i] = 0
+    columns = np.empty(n, dtype=np.int64)
+    perm = np.empty(n, dtype=np.int64)
+    z = np.zeros(n)
+    Q = np.empty((m, n))
+    rhs = np.empty(m)
+    rest = np.empty(m)
+    residual = np.empty(m)
+    excluded = np.zeros(n, dtype=np.bool_)
+    freed = -1
+    solved = False
+    for _ in range(6 * n + 20):
+        # Least squares on the free set, stepping back to the box while it leaves it.
+        moved = False
+        for _inner in range(n + 1):
+            k = 0
+            for r in range(m):
+                rest[r] = target[r]
+            for i in range(n):
+                if state[i] == 0:
+                    columns[k] = i
+                    k += 1
+                elif state[i] != 2:
+                    for r in range(m):
+                        rest[r] -= C[r, i] * x[i]
+            if k == 0:
+                break
+            _least_squares(C, columns, k, rest, z, Q, rhs, perm)
+            step = 1.0
+            blocking = -1
+            for c in range(k):
+                i = columns[c]
+                if z[i] < low[i]:
+                    fraction = (low[i] - x[i]) / (z[i] - x[i])
+                elif z[i] > high[i]:
+                    fraction = (high[i] - x[i]) / (z[i] - x[i])
+                else:
+                    continue
+                fraction = max(0.0, fraction)
+                if fraction < step:
+                    step, blocking = fraction, i
+            if blocking < 0:
+                for c in range(k):
+                    x[columns[c]] = z[columns[c]]
+                moved = True
+                break
+            if blocking == freed and step == 0.0:
+                # The bound just freed blocks at once: its gradient's sign was round-off.
+                state[freed] = -1 if x[freed] <= low[freed] else 1
+                excluded[freed] = True
+                break
+            moved = moved or step > 0.0
+            for c in range(k):
+                i = columns[c]
+                x[i] += step * (z[i] - x[i])
+                if i == blocking or x[i] <= low[i] or x[i] >= high[i]:
+                    if x[i] <= low[i] or (i == blocking and z[i] < low[i]):
+                        x[i], state[i] = low[i], -1
+                    else:
+                        x[i], state[i] = high[i], 1
+        freed = -1
+        if moved:  # progress: a bound excluded as round-off may be freed again
+            for i in range(n):
+                excluded[i] = False
+        # Optimality of the bounds held: the gradient's sign.
+        total = 0.0
+        for r in range(m):
+            acc = target[r]
+            for i in range(n):
+                if state[i] != 2:
+                    acc -= C[r, i] * x[i]
+            residual[r] = acc
+            total += acc * acc
+        threshold = 1e-12 * np.sqrt(total)
+        worst = 0.0
+        chosen = -1
+        for i in range(n):
+            if (state[i] != -1 and state[i] != 1) or excluded[i]:
+                continue
+            acc = 0.0
+            for r in range(m):
+                acc += C[r, i] * residual[r]
+            wrong = acc if state[i] == -1 else -acc
+            if wrong > threshold and wrong > worst:
+                worst, chosen = wrong, i
+        if chosen < 0:
+            solved = True
+            break
+        state[chosen] = 0
+        freed = chosen
+    for i in range(n):
+        if state[i] != 2:
+            tau[i] = min(max(x[i] / norm[i], lower[i]), upper[i])
+            if state[i] == -1:
+                tau[i] = lower[i]
+            elif state[i] == 1:
+                tau[i] = upper[i]
+    return solved
+
+
+# -- stage two ---------------------------------------------------------------------------
+
+
+@njit(cache=True, error_model="numpy")
+def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
+                             h: np.ndarray, cost: np.ndarray, lower: np.ndarray,
+                             upper: np.ndarray, start: np.ndarray, tau1: np.ndarray,
+                             tau: np.ndarray) -> tuple[int, float, float, float, float]:
+    """Both stages of an unreachable demand under the least-residual policy (module docs).
+
+    ``tau1`` receives the stage-one point (the bounded least squares from ``start``),
+    ``tau`` the stage-two point. Returns (code, ``max |A tau1 - b|``, ``max |A tau - b|``,
+    ``max |A tau - A tau1|`` over its demand tolerance's scale (<= the residual
+    tolerance), ``sum cost tau^2``): code :data:`SOLVED` when the demand is proven
+    unreachable, ``tau1`` proven of least weighted residual and ``tau`` certified the
+    least cost of ``A tau1``; :data:`REACHABLE` when ``tau1`` meets the demand;
+    :data:`UNPROVEN` otherwise."""
+    m, n = A.shape
+    if not bounded_least_squares(A, b, weights, lower, upper, start, tau1):
+        return UNPROVEN, np.inf, np.inf, np.inf, np.inf
+    rho = np.empty(m)
+    w = np.empty(m)
+    reached = np.empty(m)
+    least = 0.0
+    scale = 0.0
+    weighted = 0.0
+    for r in range(m):
+        acc = 0.0
+        terms = 0.0
+        for i in range(n):
+            acc += A[r, i] * tau1[i]
+            terms += abs(A[r, i] * tau1[i])
+        reached[r] = acc
+        rho[r] = b[r] - acc
+        w[r] = weights[r] * weights[r] * rho[r]
+        weighted += (weights[r] * rho[r]) ** 2
+        least = max(least, abs(rho[r]))
+        scale = max(scale, abs(b[r]), terms)
+    if least <= RESIDUAL_TOL * scale:
+        return REACHABLE, least, np.inf, np.inf, np.inf
+    # The bound of every tau in the box: w^T A tau <= sigma, so that
+    # ||W (A tau - b)|| >= (w^T b - sigma) / ||W rho||.
+    a = np.empty(n)
+    sigma = 0.0
+    size = 0.0
+    gap = 0.0
+    for r in range(m):
+        gap += w[r] * b[r]
+        size += abs(w[r] * b[r])
+    for i in range(n):
+        acc = 0.0
+        magnitude = 0.0
+        for r in range(m):
+            acc += A[r, i] * w[r]
+            magnitude += abs(A[r, i] * w[r])
+        a[i] = acc
+        if acc > 0.0:
+            bound = upper[i]
+        elif acc < 0.0:
+            bound = lower[i]
+        else:
+            continue
+        if not np.isfinite(bound):
+            return UNPROVEN, least, np.inf, np.inf, np.inf
+        sigma += acc * bound
+        size += (magnitude + abs(acc)) * abs(bound)
+    gap -= sigma
+    gap -= 4.0 * (n + m + 2) * _EPS * size
+    norm = np.sqrt(weighted)
+    # Proven: the demand is unreachable by more than its tolerance (in the max norm,
+    # |w^T (b - A tau)| <= ||w||_1 max |b - A tau|), and tau1's weighted residual the least.
+    w_one = 0.0
+    for r in range(m):
+        w_one += abs(w[r])
+    if not gap > RESIDUAL_TOL * scale * w_one or not norm <= gap / norm * (1.0 + 1e-7):
+        return UNPROVEN, least, np.inf, np.inf, np.inf
+    # Stage two: the actuators w pushes hold tau1's bound; the others solve a reduced
+    # problem on an orthonormal basis of their columns' range.
+    significance = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for r in range(m):
+            acc += abs(A[r, i] * w[r])
+        significance[i] = acc
+    pinned = np.zeros(n, dtype=np.bool_)
+    k = 0
+    for i in range(n):
+        if lower[i] == upper[i] or abs(a[i]) > 1e-9 * significance[i]:
+            pinned[i] = True
+            tau[i] = lower[i] if (lower[i] == upper[i] or a[i] < 0.0) else upper[i]
+            if tau[i] != tau1[i]:
+                return UNPROVEN, least, np.inf, np.inf, np.inf
+        else:
+            k += 1
+    y = np.zeros(m)
+    if k > 0:
+        rest = np.empty((m, k))
+        index = np.empty(k, dtype=np.int64)
+        c = 0
+        for i in range(n):
+            if not pinned[i]:
+                index[c] = i
+                c += 1
+        # Orthonormal basis U of the range of the free columns (Gram-Schmidt, twice).
+        U = np.zeros((m, m))
+        rank = 0
+        for c in range(k):
+            i = index[c]
+            top = 0.0
+            for r in range(m):
+                rest[r, c] = A[r, i]
+                top = max(top, abs(A[r, i]))
+            if top == 0.0 or rank == m:
+                continue
+            vec = rest[:, c] / top
+            size0 = np.sqrt(np.sum(vec * vec))
+            for _ in range(2):
+                for j in range(rank):
+                    vec -= np.sum(U[:, j] * vec) * U[:, j]
+            left = np.sqrt(np.sum(vec * vec))
+            if left > 1e-10 * size0:
+                U[:, rank] = vec / left
+                rank += 1
+        if rank == 0:
+            for c in range(k):
+                i = index[c]
+                tau[i] = min(max(0.0, lower[i]), upper[i])
+        else:
+            reduced = np.empty((rank, k))
+            demand = np.zeros(rank)
+            hk = np.empty(k)
+            lk = np.empty(k)
+            uk = np.empty(k)
+            for c in range(k):
+                i = index[c]
+                hk[c] = h[i]
+                lk[c] = lower[i]
+                uk[c] = upper[i]
+            for j in range(rank):
+                for c in range(k):
+                    acc = 0.0
+                    for r in range(m):
+                        acc += U[r, j] * rest[r, c]
+                    reduced[j, c] = acc
+                    demand[j] += acc * tau1[index[c]]
+            yk = np.zeros(rank)
+            tk = np.empty(k)
+            flag, _ = dual_newton(reduced, demand, hk, lk, uk, yk, tk, 10 + 4 * k)
+            if flag != 1:
+                return UNPROVEN, least, np.inf, np.inf, np.inf
+            for c in range(k):
+                tau[index[c]] = tk[c]
+            for r in range(m):
+                acc = 0.0
+                for j in range(rank):
+                    acc += U[r, j] * yk[j]
+                y[r] = acc
+        # w without its part in that range (zero in exact arithmetic).
+        for j in range(rank):
+            dot = np.sum(U[:, j] * w)
+            for r in range(m):
+                w[r] -= dot * U[r, j]
+    # lambda: every pinned actuator's multiplier of the right sign for the true cost,
+    # z_i = -(2 c_i tau_i + a_i^T y) >= 0 at an upper bound, <= 0 at a lower one.
+    lam = np.inf
+    for i in range(n):
+        if not pinned[i] or lower[i] == upper[i]:
+            continue
+        slope = 0.0
+        base = 2.0 * cost[i] * tau[i]
+        for r in range(m):
+            slope += A[r, i] * w[r]
+            base += A[r, i] * y[r]
+        if slope * a[i] <= 0.0:
+            return UNPROVEN, least, np.inf, np.inf, np.inf
+        sign = 1.0 if a[i] > 0.0 else -1.0
+        lam = min(lam, -sign * base / abs(slope))
+    if lam < np.inf:
+        for r in range(m):
+            y[r] += lam * w[r]
+    residual, scale2, objective, proven = _certified(A, reached, cost, tau, y, lower, upper)
+    if not proven or not residual <= RESIDUAL_TOL * scale2:
+        return UNPROVEN, least, np.inf, np.inf, np.inf
+    worst = 0.0
+    for r in range(m):
+        acc = -b[r]
+        for i in range(n):
+            acc += A[r, i] * tau[i]
+        worst = max(worst, abs(acc))
+    return SOLVED, least, worst, residual / scale2 if scale2 > 0.0 else 0.0, objective
+
+
+def compile_kernels() -> None:
+    """Load (or, on a fresh install, compile) the kernels here now: a reachable and an
+    unreachable demand on a small problem."""
+    A = np.array([[1.0, 1.0, 0.5]])
+    h = np.array([1e-9, 1.0, 1.0])
+    lower, upper = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.25, 1.0])
+    tau = np.empty(3)
+    solve_certified(A, np.array([1.5]), h, np.array([0.0, 1.0, 1.0]), lower, upper, tau)
+    least_residual_two_stage(A, np.array([10.0]), np.ones(1), h, np.array([0.0, 1.0, 1.0]),
+                             lower, upper, np.zeros(3), np.empty(3), tau)
