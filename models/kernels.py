@@ -103,7 +103,7 @@ NON_FINITE = -1.0
 WORKSPACE = -2.0      # -2 - arm
 SINGULAR = -4.0       # -4 - arm
 BAD_SHAPE = -10.0
-SOLVE_FALLBACK = 1    # plant_step: M_u + h D_lin not positive definite; solve in Python
+SOLVE_FALLBACK = 1    # _step: M_u + h D_lin not positive definite; solve in Python
 
 _KW = {"cache": True, "error_model": "numpy", "nogil": True}
 _F8 = types.float64
@@ -409,25 +409,21 @@ def _realize(t, t0, wrench, w0, commands, c0, has_commands, held, h0, dt, gain, 
 @njit(**_KW)
 def realize(t, wrench, commands, has_commands, held, dt, gain, out_commands, out_wrench):
     """:meth:`models.thrusters.ThrusterModel.realize` compiled (the plant uses the same
-    code inside :func:`plant_step`); ``held`` (8) goes in as the previous held commands
+    code inside :func:`plant_advance`); ``held`` (8) goes in as the previous held commands
     and comes out as the new ones. Shapes are the caller's to check."""
     _realize(t, 0, wrench, 0, commands, 0, has_commands, held, 0, dt, gain, 0,
              out_commands, 0, out_wrench)
 
 
 @njit(**_KW)
-def plant_step(k, p, d, state, tau, commands, has_commands):
-    """One semi-implicit Euler step of the plant (models.plant.Plant.step) on the
+def _step(k, p, d, state, tau, commands, has_commands):
+    """One semi-implicit Euler step of the plant (models.plant.reference_step) on the
     ``Gamma``, ``M_u``, ``D_u`` in ``d``; state, held and applied efforts in ``state``.
 
-    Returns 0, ``SOLVE_FALLBACK`` when ``M_u + h D_lin`` is not positive definite (the
+    Returns 0, or ``SOLVE_FALLBACK`` when ``M_u + h D_lin`` is not positive definite (the
     matrix and right-hand side are left in ``state`` for a general solve, the state is
-    not advanced), or -1 for inputs of the wrong shape.
+    not advanced).
     """
-    if (k.shape[0] != C_SIZE or p.shape[0] != P_SIZE or d.shape[0] != D_SIZE
-            or state.shape[0] != S_SIZE or tau.shape[0] != 12
-            or (has_commands and commands.shape[0] != 8)):
-        return -1
     h = p[P_STEP]
     coulomb, per_load = p[P_FRICTION_COULOMB], p[P_FRICTION_LOAD]
     inv_stribeck = 1.0 / p[P_FRICTION_STRIBECK]
@@ -517,6 +513,34 @@ def plant_step(k, p, d, state, tau, commands, has_commands):
         state[S_Q + i] += h * state[S_QD + i]
     return 0
 
+
+
+STEP_BAD_SHAPE = -20.0
+STEP_SOLVE_FALLBACK = -21.0
+
+
+@njit(**_KW)
+def plant_advance(k, nominal, p, d, state, tau, commands, has_commands):
+    """A plant step (:func:`_step`), then :func:`plant_update` at the new state: the next
+    control step's kinematics, dynamics and measurement come with this call.
+
+    Returns what :func:`plant_update` returns (the closure, or a negative kinematics
+    code for the caller to raise when the next step asks for it), ``STEP_BAD_SHAPE``
+    for inputs of the wrong shape, or ``STEP_SOLVE_FALLBACK`` when the step's matrix was
+    not positive definite (nothing advanced: the caller solves and updates).
+    """
+    if (k.shape[0] != C_SIZE or nominal.shape[0] != C_SIZE or p.shape[0] != P_SIZE
+            or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE or tau.shape[0] != 12
+            or (has_commands and commands.shape[0] != 8)):
+        return STEP_BAD_SHAPE
+    if _step(k, p, d, state, tau, commands, has_commands) != 0:
+        return STEP_SOLVE_FALLBACK
+    closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
+    if closure < 0.0:
+        return closure
+    _dynamics(k, d)
+    _measure(nominal, p, d, state)
+    return closure
 
 
 @njit(**_KW)
@@ -626,7 +650,7 @@ SIGNATURES = {
     plant_update: _F8(_RO, _RO, _RO, _RW, _RW),
     plant_measure: types.void(_RO, _RO, _RO, _RW),
     realize: types.void(_RO, _RO, _RO, types.boolean, _RW, _F8, _RO, _RW, _RW),
-    plant_step: types.int64(_RO, _RO, _RW, _RW, _RO, _RO, types.boolean),
+    plant_advance: _F8(_RO, _RO, _RO, _RW, _RW, _RO, _RO, types.boolean),
     plant_check: types.int64(_RO, _RO, _F8, _F8),
     minimum_norm_path: types.int64(_RO, _RW, _RO, _F8, types.Array(_F8, 2, "C")),
 }

@@ -9,7 +9,7 @@ State ``q_u``, ``q_u'``; ``q_all`` follows by inverse kinematics on the plant's 
 (semi-implicit Euler: ``D_lin`` adds the slopes of the friction laws, so the stiff
 ``tanh`` friction of the valve and joints stays stable at millisecond steps).
 ``M_u``, ``D_u`` and ``Gamma`` are the plant's. The step, the kinematics and the
-measurement run compiled (:mod:`models.kernels`: ``plant_update``, ``plant_step``,
+measurement run compiled (:mod:`models.kernels`: ``plant_update``, ``plant_advance``,
 ``plant_measure``); :func:`reference_step` is the same step in Python and numpy, which
 the kernels are tested against.
 
@@ -126,6 +126,8 @@ class Plant:
         self._no_commands = np.zeros(8)  # the kernel's commands argument when there are none
         self.thruster_state[:] = self.thrusters.commands(np.zeros(6))
         self._measured_fresh = False
+        # After a step: its compiled call's outcome for the new state (see update), or None.
+        self._prefetched: float | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -136,6 +138,7 @@ class Plant:
     def q(self, value) -> None:
         self._q[:] = value
         self._measured_fresh = False
+        self._prefetched = None
 
     @property
     def qd(self) -> np.ndarray:
@@ -146,6 +149,7 @@ class Plant:
     def qd(self, value) -> None:
         self._qd[:] = value
         self._measured_fresh = False
+        self._prefetched = None
 
     def reset(self, q_u: np.ndarray, qd_u: np.ndarray | None = None) -> None:
         """Start from ``q_u`` (4,) at rest (or at ``qd_u``); thrusters at their hover commands."""
@@ -154,17 +158,27 @@ class Plant:
         self.thruster_state[:] = self.thrusters.commands(np.zeros(6))
         self.joint_torque[:] = 0.0
         self._measured_fresh = False
+        self._prefetched = None
 
     def update(self, time: float) -> None:
         """Configuration, Jacobians and dynamics of the current state into ``self.data``.
+
+        After a :meth:`step` this is already done (the step's compiled call goes on to the
+        new state's kinematics, dynamics and measurement): then only its outcome is
+        taken, and a configuration the kinematics refused is raised here, with ``time``.
 
         Raises
         ------
         DivergenceError
             If the state left the arms' workspace (or is singular, or not finite).
         """
-        closure = kernels.plant_update(self.model.kernel_constants, self.nominal.kernel_constants,
-                                       self.kernel_parameters, self.data.buffer, self.state)
+        closure = self._prefetched
+        if closure is None:
+            closure = kernels.plant_update(self.model.kernel_constants,
+                                           self.nominal.kernel_constants,
+                                           self.kernel_parameters, self.data.buffer, self.state)
+        else:
+            self._prefetched = None
         # The measurement came with it; a step, a reset or a new state makes it stale.
         self._measured_fresh = closure >= 0.0
         if closure < 0.0:
@@ -193,6 +207,9 @@ class Plant:
         Call :meth:`update` first (the step uses the current ``Gamma``, ``M_u``, ``D_u``).
         ``commands`` (8,) are the allocator's thruster commands if it has them; otherwise
         the least-norm commands of ``tau[:6]``. Limits, tilt rate and gain error follow.
+        ``self.data`` then already holds the new state's kinematics (the next
+        :meth:`update` takes them; modify the state through ``q``, ``qd`` or
+        :meth:`reset`, which discard them).
 
         Returns
         -------
@@ -206,25 +223,32 @@ class Plant:
         """
         has_commands = commands is not None
         self._measured_fresh = False
+        self._prefetched = None
         try:
-            code = kernels.plant_step(self.model.kernel_constants, self.kernel_parameters,
-                                      self.data.buffer, self.state, tau,
-                                      commands if has_commands else self._no_commands,
-                                      has_commands)
+            result = kernels.plant_advance(self.model.kernel_constants,
+                                           self.nominal.kernel_constants, self.kernel_parameters,
+                                           self.data.buffer, self.state, tau,
+                                           commands if has_commands else self._no_commands,
+                                           has_commands)
         except TypeError:  # not float64 arrays: convert once, the kernel checks shapes
             tau = np.asarray(tau, dtype=float).ravel()
             commands = (np.asarray(commands, dtype=float).ravel() if has_commands
                         else self._no_commands)
-            code = kernels.plant_step(self.model.kernel_constants, self.kernel_parameters,
-                                      self.data.buffer, self.state, tau, commands, has_commands)
-        if code != 0:
-            if code < 0:
-                raise ValueError(f"tau must have shape (12,) and commands shape (8,), got "
-                                 f"{np.shape(tau)} and {np.shape(commands)}")
+            result = kernels.plant_advance(self.model.kernel_constants,
+                                           self.nominal.kernel_constants, self.kernel_parameters,
+                                           self.data.buffer, self.state, tau, commands,
+                                           has_commands)
+        if result == kernels.STEP_BAD_SHAPE:
+            raise ValueError(f"tau must have shape (12,) and commands shape (8,), got "
+                             f"{np.shape(tau)} and {np.shape(commands)}")
+        if result == kernels.STEP_SOLVE_FALLBACK:
             # M_u + h D_lin lost positive definiteness (the kernel's Cholesky refused it):
-            # a general solve, as the reference does.
+            # a general solve, as the reference does; update() then works afresh.
             self._qd += np.linalg.solve(self._stiff, self._force)
             self._q += self.step_size * self._qd
+        else:
+            # The new state's kinematics (or the code of their refusal) for update().
+            self._prefetched = result
         return self._commands.copy()
 
     def check(self, desired: np.ndarray, time: float, limit_position: float,
@@ -280,7 +304,7 @@ def reference_measure(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
 
 def reference_step(plant: Plant, tau: np.ndarray, commands: np.ndarray | None = None
                    ) -> np.ndarray:
-    """:meth:`Plant.step` in Python and numpy (the reference of ``kernels.plant_step``):
+    """:meth:`Plant.step` in Python and numpy (the reference of ``kernels.plant_advance``'s step):
     advances ``plant`` the same way and returns the commands (8,)."""
     data, h = plant.data, plant.step_size
     G = data.Lambda[3:9]

@@ -342,9 +342,11 @@ def test_summary_is_pinned_within_round_off(name):
     for key, value in pinned.items():
         if key != "max_abs_tau":
             assert summary[key] == pytest.approx(value, rel=RTOL, abs=1e-12), key
-    # Quantities that are round-off themselves stay round-off.
+    # Quantities that are round-off themselves stay round-off: the closure (the model's)
+    # and the allocation residual (the allocator's, whose own solver may change: within
+    # a tenth of its 1e-8 relative demand tolerance at these demands of order 1-10).
     assert summary["max_constraint_violation"] < 1e-13
-    assert summary["max_allocation_residual"] < 1e-12
+    assert summary["max_allocation_residual"] < 1e-9
 
 
 @pytest.mark.parametrize("name", list(PINNED))
@@ -432,9 +434,33 @@ def test_compiled_plant_step_and_measurement_match_the_reference(seed, with_comm
     for name, value in _plant_state(reference).items():
         np.testing.assert_allclose(_plant_state(compiled)[name], value, rtol=1e-12,
                                    atol=1e-14, err_msg=name)
-    # The measurement after a step (stale q_all, new state and load) as the reference.
+    # The step's compiled call went on to the new state: kinematics, dynamics and the
+    # measurement (with the new joint load) that the next update and measure return.
+    after = reference_kinematics(reference.model, reference.q)
+    for name in ("q_all", "Gamma", "Lambda"):
+        np.testing.assert_allclose(getattr(compiled.data, name), after[name], rtol=0,
+                                   atol=1e-13, err_msg=name)
+    M_u, _ = reference_dynamics(reference.model, after["K"])
+    np.testing.assert_allclose(compiled.data.M_u, M_u, rtol=1e-12, atol=1e-14)
+    reference.data.q_all[:] = after["q_all"]
+    compiled.update(0.001)
     np.testing.assert_allclose(compiled.measure()[0], reference_measure(reference)[0],
                                rtol=0, atol=1e-14)
+    assert abs(compiled.data.closure - after["closure"]) < 1e-15
+
+
+def test_a_state_set_after_a_step_discards_the_steps_kinematics():
+    plant = _plant(1)
+    plant.update(0.0)
+    plant.step(np.zeros(12))
+    far = BAD_CONFIGURATIONS["outside"][0]
+    plant.q = far  # the step's kinematics were of another state
+    with pytest.raises(DivergenceError, match=r"t = 0\.0010 s: working arm.*outside"):
+        plant.update(0.001)
+    plant.reset(SAMPLES[2])
+    plant.update(0.002)
+    np.testing.assert_array_equal(plant.data.q_all,
+                                  reference_kinematics(plant.model, SAMPLES[2])["q_all"])
 
 
 def test_compiled_thrusters_match_the_scalar_reference():
