@@ -9,26 +9,28 @@ With ``W = diag(w)``, ``w > 0`` (default the problem's ``tie_break_cost``, as ``
 
 until a round leaves every free actuator within its bounds or none is free. An actuator
 once fixed stays fixed, so there are at most ``n`` rounds (one pseudoinverse each).
-Dead actuators (``lower == upper``) are held from the start. When the free columns
-cannot produce what is left (they have lost rank), a round takes the least-squares
-solution of least ``tau^T W tau``, weighted by the problem's ``demand_weights`` (QCAT's
-``W_v``) when it has them.
+Dead actuators (``lower == upper``) are held from the start. Round 1 is ``wpi``'s answer
+with the same weights, so ``cgi`` is ``wpi`` bit for bit when no bound is hit. When the
+free columns cannot produce what is left (they have lost rank), a round takes the
+least-squares solution of least ``tau^T W tau`` (``wpi``'s unit-column forms), weighted
+by the problem's ``demand_weights`` (QCAT's ``W_v``) when it has them.
 
-The method of QCAT 1.2's ``cgi_alloc.m`` (Härkegård) with ``u_d = 0``, written here in
-numpy; the rounds are :func:`redistribute`, which ``wpi`` and ``taguchi`` reuse for their
-``saturate="redistribute"`` option. It keeps the bounds always; it meets the demand when
-the last round's free actuators can produce what is left (status SUBOPTIMAL), otherwise
-it says SATURATED (it does not prove the demand unreachable: a redistribution can fix
-an actuator that the optimum would have kept free). Not exact: no optimality is claimed
-even when the demand is met.
+The method of QCAT 1.2's ``cgi_alloc.m`` (Härkegård) with ``u_d = 0``, written here anew:
+the rounds are :func:`redistribute` (vectorised numpy over the actuators, a loop over the
+rounds; each round's closed form one compiled call, :func:`closed_form`), which ``wpi``
+and ``taguchi`` reuse for their ``saturate="redistribute"`` option. It keeps the bounds
+always; it meets the demand when the last round's free actuators can produce what is
+left (status SUBOPTIMAL), otherwise it says SATURATED (it does not prove the demand
+unreachable: a redistribution can fix an actuator that the optimum would have kept
+free). Not exact: no optimality is claimed even when the demand is met.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.linalg import lapack
 
+from .. import wpi as _wpi  # wpi imports this module: its functions are read at call time
 from ..base import Allocator, AllocatorTags, Outcome, norms
 from ..problem import ActuatorSet, AllocationProblem
 from ..result import Status
@@ -77,26 +79,79 @@ def bounded_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> 
     return Outcome(tau, status, info, residual, violation, objective, tolerance)
 
 
-def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, magnitude: np.ndarray,
-                demand_weights: np.ndarray | None) -> np.ndarray:
-    """The weighted pseudoinverse of ``r`` on the columns with ``inverse > 0`` (``inverse``
-    = ``1 / w`` there, 0 on the fixed actuators, whose entries come back 0;
-    ``magnitude`` = ``|A|``).
+@njit(cache=True, error_model="numpy")
+def closed_form(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
+                tolerance: float) -> tuple[np.ndarray, bool]:
+    """``W^-1 A^T (A W^-1 A^T)^-1 r`` on the columns with ``inverse > 0`` (``inverse`` =
+    ``1 / w`` there, 0 on the fixed actuators, whose entries come back 0), by one Cholesky
+    factorisation of size ``m``; ``ok`` False when the Gram matrix is not positive
+    definite or the result misses ``r`` by more than ``tolerance`` times ``max(max |r|,
+    max_p sum_i |A_pi x_i|)`` (the demand tolerance's rule)."""
+    m, n = A.shape
+    x = np.zeros(n)
+    G = np.empty((m, m))
+    for k in range(m):
+        for j in range(k + 1):
+            s = 0.0
+            for i in range(n):
+                if inverse[i] > 0.0:
+                    s += A[k, i] * inverse[i] * A[j, i]
+            G[k, j] = s
+    for j in range(m):
+        s = G[j, j]
+        for p in range(j):
+            s -= G[j, p] * G[j, p]
+        if not s > 0.0:
+            return x, False
+        d = np.sqrt(s)
+        G[j, j] = d
+        for k in range(j + 1, m):
+            t = G[k, j]
+            for p in range(j):
+                t -= G[k, p] * G[j, p]
+            G[k, j] = t / d
+    y = np.empty(m)
+    for k in range(m):
+        s = r[k]
+        for p in range(k):
+            s -= G[k, p] * y[p]
+        y[k] = s / G[k, k]
+    for k in range(m - 1, -1, -1):
+        s = y[k]
+        for p in range(k + 1, m):
+            s -= G[p, k] * y[p]
+        y[k] = s / G[k, k]
+    for i in range(n):
+        if inverse[i] > 0.0:
+            s = 0.0
+            for k in range(m):
+                s += A[k, i] * y[k]
+            x[i] = inverse[i] * s
+    worst = 0.0
+    scale = 0.0
+    for k in range(m):
+        produced = 0.0
+        magnitude = 0.0
+        for i in range(n):
+            term = A[k, i] * x[i]
+            produced += term
+            magnitude += abs(term)
+        miss = abs(produced - r[k])
+        if not miss <= worst:  # NaN propagates
+            worst = miss
+        scale = max(scale, abs(r[k]), magnitude)
+    return x, worst <= tolerance * scale
 
-    The closed form ``W^-1 A^T (A W^-1 A^T)^-1 r`` (one Cholesky solve of size ``m``)
-    when it reproduces ``r`` to the demand tolerance; otherwise (free columns of lower
-    rank, or an ill-conditioned Gram matrix) ``wpi``'s robust forms on the free columns
-    (:func:`_least_squares_rule`).
-    """
-    _, y, status = lapack.dposv((A * inverse).dot(A.T), r)
-    if status == 0:
-        closed = inverse * y.dot(A)
-        miss = A.dot(closed)
-        miss -= r
-        scale = magnitude.dot(np.abs(closed))
-        np.maximum(scale, np.abs(r), out=scale)
-        if np.all(np.abs(miss) <= RESIDUAL_TOL * scale.max()):
-            return closed
+
+def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
+                demand_weights: np.ndarray | None) -> np.ndarray:
+    """The weighted pseudoinverse of ``r`` on the free columns (``inverse > 0``): the
+    closed form (:func:`closed_form`) when it reproduces ``r`` to the demand tolerance;
+    otherwise (free columns of lower rank, or an ill-conditioned Gram matrix) ``wpi``'s
+    robust forms on the free columns (:func:`_least_squares_rule`)."""
+    x, ok = closed_form(A, r, inverse, RESIDUAL_TOL)
+    if ok:
+        return x
     return _least_squares_rule(A, r, inverse, demand_weights)
 
 
@@ -106,8 +161,6 @@ def _least_squares_rule(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
     D r`` on the free columns (``inverse > 0``; ``D`` the demand weights, ones when
     None), as ``wpi`` computes it when its closed form fails: on unit-norm columns, the
     least-squares form, then the null-space form if that misses what is reachable."""
-    from ..wpi import weighted_pseudoinverse_lstsq, weighted_pseudoinverse_nullspace
-
     free = inverse > 0
     rows, rhs = (A, r) if demand_weights is None else \
         (A * demand_weights[:, None], r * demand_weights)
@@ -117,12 +170,12 @@ def _least_squares_rule(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
     unit = sub / scale
     weights = (1.0 / inverse[free]) / (scale / scale.max()) ** 2
     x = np.zeros(A.shape[1])
-    x[free] = weighted_pseudoinverse_lstsq(unit, rhs, weights) / scale
+    x[free] = _wpi.weighted_pseudoinverse_lstsq(unit, rhs, weights) / scale
     miss = float(np.abs(rows.dot(x) - rhs).max())
     if miss > RESIDUAL_TOL * max(float(np.abs(rhs).max()),
                                  float((np.abs(rows).dot(np.abs(x))).max())):
         other = np.zeros(A.shape[1])
-        other[free] = weighted_pseudoinverse_nullspace(unit, rhs, weights) / scale
+        other[free] = _wpi.weighted_pseudoinverse_nullspace(unit, rhs, weights) / scale
         if float(np.abs(rows.dot(other) - rhs).max()) < miss:
             x = other
     return x
@@ -153,7 +206,6 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
         Pseudoinverse solves, ``1 <= rounds <= n`` (0 when every actuator is dead).
     """
     A, b, lower, upper = problem.A, problem.b, problem.lower, problem.upper
-    magnitude = np.abs(A)
     inverse = 1.0 / weights
     free = np.ones(problem.n, dtype=bool)
     if problem.any_fixed:
@@ -163,13 +215,10 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
             return lower.copy(), 0
     rounds = 1
     if problem.demand_weights is None:
-        from ..wpi import pseudoinverse_outcome
-
-        candidate = pseudoinverse_outcome(problem, weights, {}).tau
+        candidate = _wpi.pseudoinverse_outcome(problem, weights, {}).tau
     else:
-        tau = np.where(free, 0.0, lower)
-        candidate = np.where(free, _free_solve(A, b - A.dot(tau), inverse, magnitude,
-                                               problem.demand_weights), tau)
+        held = np.where(free, 0.0, lower)
+        candidate = held + _free_solve(A, b - A.dot(held), inverse, problem.demand_weights)
     while True:
         tau = np.minimum(np.maximum(candidate, lower), upper)
         out = tau != candidate
@@ -180,9 +229,8 @@ def redistribute(problem: AllocationProblem, weights: np.ndarray) -> tuple[np.nd
             return tau, rounds
         inverse[out] = 0.0
         rounds += 1
-        step = _free_solve(A, b - A.dot(np.where(free, 0.0, tau)), inverse, magnitude,
-                           problem.demand_weights)
-        candidate = np.where(free, step, tau)
+        held = np.where(free, 0.0, tau)
+        candidate = held + _free_solve(A, b - A.dot(held), inverse, problem.demand_weights)
 
 
 class CascadedGeneralizedInverse(Allocator):
@@ -204,9 +252,8 @@ class CascadedGeneralizedInverse(Allocator):
     tags = AllocatorTags(exact=False, respects_bounds=True)
 
     def __init__(self, weights=None) -> None:
-        from ..wpi import validate_weights  # allocation.wpi imports this module lazily
-
-        self.weights = None if weights is None else validate_weights(weights, np.size(weights))
+        self.weights = None if weights is None else \
+            _wpi.validate_weights(weights, np.size(weights))
         if self.weights is not None and self.weights.ndim != 1:
             raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
 
