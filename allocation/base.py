@@ -32,7 +32,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from .problem import AllocationProblem
-from .result import Allocation, Status
+from .result import Allocation, Status, make_allocation
 from .settings import BOUND_TOL
 
 
@@ -282,10 +282,9 @@ class Allocator(ABC):
         self._validate(problem)
         try:
             outcome = solve(problem, warm_start)
-            tau = outcome.tau
-            if not isinstance(tau, np.ndarray) or tau.shape != (problem.n,):
+            tau, status, info, residual, violation, objective, tolerance, proven = outcome
+            if not isinstance(tau, np.ndarray) or tau.shape != problem.A.shape[1:]:
                 raise SolverFailure(f"{self.name} returned tau of shape {np.shape(tau)}")
-            residual = outcome.residual
             if residual is None:
                 residual = problem.residual(tau)
             # Any NaN or inf in tau makes A tau - b NaN or inf (0 * inf is NaN), so one
@@ -297,28 +296,24 @@ class Allocator(ABC):
                 raise
             outcome = failed(problem, {"solver": self.name},
                              f"{type(exc).__name__}: {exc}")
-            tau = outcome.tau
+            tau, status, info, _, violation, objective, tolerance, proven = outcome
             residual = problem.residual(tau)
-        violation = outcome.bound_violation
         if violation is None:
             violation = problem.bound_violation(tau)
-        status = outcome.status
-        info = outcome.info
         if status is Status.OPTIMAL or status is Status.SUBOPTIMAL:
             # The claim is checked against the result: a controller acts on it.
-            tolerance = outcome.demand_tolerance
             if tolerance is None:
                 tolerance = problem.demand_tolerance(tau)
             if not residual <= tolerance:
                 outcome = failed(problem, info, f"{self.name} claimed {status.value} with "
                                  f"demand residual {residual:.3g}")
-                tau, status = outcome.tau, Status.FAILED
+                tau, status, objective = outcome.tau, Status.FAILED, None
                 residual = problem.residual(tau)
                 violation = problem.bound_violation(tau)
                 info = outcome.info
             elif violation != 0.0 and not within_bounds(problem, violation):
                 status = Status.BOUNDS_VIOLATED
-            elif status is Status.OPTIMAL and not outcome.proven:
+            elif status is Status.OPTIMAL and not proven:
                 from .qp.certificate import certifies  # allocation.qp imports this module
 
                 if not certifies(problem, np.clip(tau, problem.lower, problem.upper)):
@@ -326,7 +321,6 @@ class Allocator(ABC):
                     info["uncertified"] = f"{self.name} claimed optimal; no certificate found"
         elif status is Status.SATURATED:
             # A saturating method does not know whether it met the demand: the result says.
-            tolerance = outcome.demand_tolerance
             if tolerance is None:
                 tolerance = problem.demand_tolerance(tau)
             inside = violation == 0.0 or within_bounds(problem, violation)
@@ -335,20 +329,19 @@ class Allocator(ABC):
             elif not inside:
                 outcome = failed(problem, info, f"{self.name} claimed saturated with bound "
                                  f"violation {violation:.3g}")
-                tau, status, info = outcome.tau, Status.FAILED, outcome.info
+                tau, status, info, objective = outcome.tau, Status.FAILED, outcome.info, None
                 residual = problem.residual(tau)
                 violation = problem.bound_violation(tau)
-        elif status is Status.INFEASIBLE and not outcome.proven:
+        elif status is Status.INFEASIBLE and not proven:
             outcome, status = self._checked_infeasible(problem, outcome)
-            tau, info = outcome.tau, outcome.info
+            tau, info, objective = outcome.tau, outcome.info, outcome.objective
             if status is Status.FAILED:
                 residual = problem.residual(tau)
                 violation = problem.bound_violation(tau)
-        objective = outcome.objective
         if objective is None:
             objective = problem.objective(tau)
-        return Allocation(tau, status, objective, residual, violation,
-                          perf_counter() - start, info, problem)
+        return make_allocation(tau, status, objective, residual, violation,
+                               perf_counter() - start, info, problem)
 
     def _checked_infeasible(self, problem: AllocationProblem,
                             outcome: Outcome) -> tuple[Outcome, Status]:

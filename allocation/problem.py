@@ -32,7 +32,9 @@ def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
         if np.iscomplexobj(value):
             raise ValueError(f"{name} must be real, got complex values")
         try:
-            array = np.array(value, dtype=float)
+            # C order always (as the copy above): compiled kernels take these arrays as
+            # row-major without checking.
+            array = np.array(value, dtype=float, order="C")
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{name} must be a numeric array: {exc}") from None
     if array.ndim != ndim:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -140,3 +140,35 @@ class Allocation:
     def success(self) -> bool:
         """True for OPTIMAL and SUBOPTIMAL: the demand is met within the bounds."""
         return self.status in (Status.OPTIMAL, Status.SUBOPTIMAL)
+
+
+def _slot_setters():
+    setters = tuple(Allocation.__dict__[name].__set__ for name in Allocation.__slots__)
+    order = tuple(field.name for field in fields(Allocation))
+    if tuple(Allocation.__slots__) != order:  # the fast constructor relies on this order
+        raise AssertionError(f"Allocation's slots {Allocation.__slots__} != fields {order}")
+    return setters
+
+
+(_set_tau, _set_status, _set_objective, _set_residual, _set_violation, _set_time,
+ _set_info, _set_problem) = _slot_setters()
+_new = object.__new__
+
+
+def make_allocation(tau: np.ndarray, status: Status, objective: float, residual: float,
+                    bound_violation: float, solve_time: float, info: dict[str, Any],
+                    problem: AllocationProblem | None) -> Allocation:
+    """``Allocation(tau, status, objective, residual, bound_violation, solve_time, info,
+    problem)``, the same object, made twice as fast (the slots set directly rather than
+    through the frozen dataclass's ``object.__setattr__`` per field): what
+    :meth:`allocation.base.Allocator.allocate` returns every control step."""
+    allocation = _new(Allocation)
+    _set_tau(allocation, tau)
+    _set_status(allocation, status)
+    _set_objective(allocation, objective)
+    _set_residual(allocation, residual)
+    _set_violation(allocation, bound_violation)
+    _set_time(allocation, solve_time)
+    _set_info(allocation, info)
+    _set_problem(allocation, problem)
+    return allocation

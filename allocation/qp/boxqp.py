@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from ..settings import RESIDUAL_TOL
-from .certificate import duality_gap, gap_allowance, without_free_slopes
+from .kkt import certify_point
 
 _EPS = 2.220446049250313e-16
 #: A result is accepted when its residual is this far inside the demand tolerance.
@@ -66,28 +66,46 @@ REACHABLE = 2     # the bounded least squares meets the demand: not unreachable
 UNPROVEN = 0      # something did not check out: leave it to the general path
 
 
+# Rows of the float work array of dual_newton (one heap allocation: numba allocates every
+# array, and every view costs reference counting, on the hot path).
+_S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS = 0, 1, 2, 3, 4, 5, 6, 7  # n (2 n: _EVA, _EVS)
+_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT = range(8, 19)  # m
+_BT = 19  # then m rows of B (n columns), then m rows of the range basis U (m columns)
+# Rows of the integer work array.
+_EVC, _ORDER, _FREE, _PERM = 0, 1, 2, 3
+
+
 @njit(cache=True, error_model="numpy")
-def _line_search(s, v, h, lower, upper, psi0, pb, ev_alpha, ev_slope, ev_count, order):
-    """The exact line search of :func:`dual_newton` along ``p`` (``v = A^T p``): the
-    least ``alpha >= 0`` where ``psi(alpha) = p^T grad g(y + alpha p)`` (non-increasing,
-    piecewise linear, ``psi(0) = psi0 > 0``) reaches 0.
+def _work(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The float and integer work arrays of :func:`dual_newton` for ``A`` ``(m, n)``."""
+    width = max(2 * n, m, 1)
+    return np.empty((_BT + 2 * m, width)), np.empty((4, width), dtype=np.int64)
+
+
+@njit(cache=True, error_model="numpy")
+def _line_search(W, K, h, lower, upper, psi0, pb):
+    """The exact line search of :func:`dual_newton` along ``p`` (``v = A^T p`` in row
+    ``_V``, ``s = A^T y`` in row ``_S``): the least ``alpha >= 0`` where ``psi(alpha) =
+    p^T grad g(y + alpha p)`` (non-increasing, piecewise linear, ``psi(0) = psi0 > 0``)
+    reaches 0.
 
     Returns (alpha, psi left at alpha, size of psi's terms, unbounded): ``unbounded``
     when no actuator is free beyond the last breakpoint (then ``alpha`` is that
     breakpoint and psi, evaluated afresh from ``pb = p^T b``, is constant beyond it:
     positive on a ray, zero up to round-off on a plateau of maximisers)."""
-    n = s.shape[0]
+    n = h.shape[0]
     events = 0
     active = 0
     slope = 0.0
     for i in range(n):
-        vi = v[i]
+        vi = W[_V, i]
         if vi == 0.0 or lower[i] == upper[i]:
             continue  # constant along the line (dead actuators never move)
         two_h = 2.0 * h[i]
         weight = vi * vi / two_h
-        at_lower = (-two_h * lower[i] - s[i]) / vi  # alpha where the unclipped t hits a bound
-        at_upper = (-two_h * upper[i] - s[i]) / vi
+        si = W[_S, i]
+        at_lower = (-two_h * lower[i] - si) / vi  # alpha where the unclipped t hits a bound
+        at_upper = (-two_h * upper[i] - si) / vi
         if vi > 0.0:  # the unclipped t decreases: from above upper to below lower
             enter, leave = at_upper, at_lower
         else:
@@ -96,33 +114,32 @@ def _line_search(s, v, h, lower, upper, psi0, pb, ev_alpha, ev_slope, ev_count, 
             active += 1
             slope -= weight
         if enter > 0.0 and enter < np.inf:
-            ev_alpha[events] = enter
-            ev_slope[events] = -weight
-            ev_count[events] = 1
+            W[_EVA, events] = enter
+            W[_EVS, events] = -weight
+            K[_EVC, events] = 1
             events += 1
         if leave > 0.0 and leave < np.inf:
-            ev_alpha[events] = leave
-            ev_slope[events] = weight
-            ev_count[events] = -1
+            W[_EVA, events] = leave
+            W[_EVS, events] = weight
+            K[_EVC, events] = -1
             events += 1
     for k in range(events):  # insertion sort of at most 2 n breakpoints
-        order[k] = k
+        K[_ORDER, k] = k
         j = k
-        while j > 0 and ev_alpha[order[j - 1]] > ev_alpha[order[j]]:
-            order[j - 1], order[j] = order[j], order[j - 1]
+        while j > 0 and W[_EVA, K[_ORDER, j - 1]] > W[_EVA, K[_ORDER, j]]:
+            K[_ORDER, j - 1], K[_ORDER, j] = K[_ORDER, j], K[_ORDER, j - 1]
             j -= 1
     alpha = 0.0
     psi = psi0
     for k in range(events):
-        e = order[k]
-        step = ev_alpha[e] - alpha
-        following = psi + slope * step
+        e = K[_ORDER, k]
+        following = psi + slope * (W[_EVA, e] - alpha)
         if following <= 0.0:
             return alpha + psi / (-slope), 0.0, 0.0, False
         psi = following
-        alpha = ev_alpha[e]
-        slope += ev_slope[e]
-        active += ev_count[e]
+        alpha = W[_EVA, e]
+        slope += W[_EVS, e]
+        active += K[_EVC, e]
         if active == 0:
             slope = 0.0  # exactly: no actuator left free along the ray
     if active > 0 and slope < 0.0:
@@ -133,12 +150,10 @@ def _line_search(s, v, h, lower, upper, psi0, pb, ev_alpha, ev_slope, ev_count, 
     left = -pb
     size = abs(pb)
     for i in range(n):
-        vi = v[i]
+        vi = W[_V, i]
         if vi == 0.0:
             continue
-        if lower[i] == upper[i]:
-            end = lower[i]
-        elif vi > 0.0:
+        if lower[i] == upper[i] or vi > 0.0:
             end = lower[i]
         else:
             end = upper[i]
@@ -148,121 +163,122 @@ def _line_search(s, v, h, lower, upper, psi0, pb, ev_alpha, ev_slope, ev_count, 
 
 
 @njit(cache=True, error_model="numpy")
-def _face_solve(A, b, root, free, tau, Bt, beta, diagonal, row_norm, perm, u, y_face,
-                x_face, v, w, z) -> int:
-    """The optimum of the face ``free`` (the others held at ``tau``): ``min sum h tau_F^2``
-    subject to ``A_F tau_F = b - A_B tau_B``, by Householder QR with column pivoting of
-    ``B^T``, ``B = A_F D_F^(1/2)`` (``root = sqrt(D) = 1 / sqrt(2 h)``) with unit-norm
-    rows (rows with no free actuator, or dependent on the others, dropped).
-    ``x_face[i]`` receives ``tau_i`` for the free ``i`` (``root_i (Q v)_i``: no
-    cancellation, whatever the spread of ``h``), ``y_face`` the multipliers (0 on
-    dropped rows). ``Bt`` ``(>= k, m)``, the rest work vectors. Returns the rank."""
+def _face_solve(A, b, tau, W, K) -> int:
+    """The optimum of the face of free actuators ``K[_FREE]`` (the others held at
+    ``tau``): ``min sum h tau_F^2`` subject to ``A_F tau_F = b - A_B tau_B``, by
+    Householder QR with column pivoting of ``B^T``, ``B = A_F D_F^(1/2)`` (row ``_ROOT``:
+    ``sqrt(D) = 1 / sqrt(2 h)``) with unit-norm rows (rows with no free actuator, or
+    dependent on the others, dropped). Row ``_XF`` receives ``tau_i`` for the free ``i``
+    (``root_i (Q v)_i``: no cancellation, whatever the spread of ``h``), row ``_YF``
+    the multipliers (0 on dropped rows). Returns the rank."""
     m, n = A.shape
     k = 0
     for i in range(n):
-        if free[i]:
+        if K[_FREE, i]:
             k += 1
-    # Bt (k, m): column r is row r of A over the free actuators, times root.
+    # B (m, k) in rows _BT..: row r is row r of A over the free actuators, times root.
     for r in range(m):
         acc = b[r]
         c = 0
         total = 0.0
         for i in range(n):
-            if free[i]:
-                value = A[r, i] * root[i]
-                Bt[c, r] = value
+            if K[_FREE, i]:
+                value = A[r, i] * W[_ROOT, i]
+                W[_BT + r, c] = value
                 total += value * value
                 c += 1
             else:
                 acc -= A[r, i] * tau[i]
-        perm[r] = r
+        K[_PERM, r] = r
         if total > 0.0:
             norm = np.sqrt(total)
-            row_norm[r] = norm
+            W[_RNORM, r] = norm
             for c in range(k):
-                Bt[c, r] /= norm
-            u[r] = acc / norm
+                W[_BT + r, c] /= norm
+            W[_U, r] = acc / norm
         else:
-            row_norm[r] = 0.0
-            u[r] = acc
+            W[_RNORM, r] = 0.0
+            W[_U, r] = acc
     rank = 0
     for j in range(min(k, m)):
         best = -1
         best_norm = 0.0
         for r in range(j, m):
-            col = perm[r]
-            if row_norm[col] == 0.0:
+            col = K[_PERM, r]
+            if W[_RNORM, col] == 0.0:
                 continue
             acc = 0.0
             for c in range(j, k):
-                acc += Bt[c, col] * Bt[c, col]
+                acc += W[_BT + col, c] * W[_BT + col, c]
             if acc > best_norm:
                 best, best_norm = r, acc
         if best < 0 or best_norm <= 1e-24:
             break
-        perm[j], perm[best] = perm[best], perm[j]
-        col = perm[j]
+        K[_PERM, j], K[_PERM, best] = K[_PERM, best], K[_PERM, j]
+        col = K[_PERM, j]
         norm = np.sqrt(best_norm)
-        alpha = -norm if Bt[j, col] >= 0.0 else norm
-        Bt[j, col] -= alpha
+        alpha = -norm if W[_BT + col, j] >= 0.0 else norm
+        W[_BT + col, j] -= alpha
         vv = 0.0
         for c in range(j, k):
-            vv += Bt[c, col] * Bt[c, col]
-        beta[j] = 2.0 / vv
+            vv += W[_BT + col, c] * W[_BT + col, c]
+        W[_BETA, j] = 2.0 / vv
         for r in range(j + 1, m):
-            other = perm[r]
+            other = K[_PERM, r]
             dot = 0.0
             for c in range(j, k):
-                dot += Bt[c, col] * Bt[c, other]
-            factor = beta[j] * dot
+                dot += W[_BT + col, c] * W[_BT + other, c]
+            factor = W[_BETA, j] * dot
             for c in range(j, k):
-                Bt[c, other] -= factor * Bt[c, col]
-        diagonal[j] = alpha  # R[j, j]; column j below the diagonal holds the vector
+                W[_BT + other, c] -= factor * W[_BT + col, c]
+        W[_RDIAG, j] = alpha  # R[j, j]; column j below the diagonal holds the vector
         rank += 1
-    # R^T v = u (permuted), R[q, j] = Bt[q, perm[j]] above the diagonal.
+    # R^T v = u (permuted), R[q, j] = B^T[q, perm[j]] above the diagonal.
     for j in range(rank):
-        acc = u[perm[j]]
+        col = K[_PERM, j]
+        acc = W[_U, col]
         for q in range(j):
-            acc -= Bt[q, perm[j]] * v[q]
-        v[j] = acc / diagonal[j]
+            acc -= W[_BT + col, q] * W[_VT, q]
+        W[_VT, j] = acc / W[_RDIAG, j]
     # Multipliers: y_perm = -R^-1 v (dropped rows 0), unscaled by the row norms.
     for j in range(rank - 1, -1, -1):
-        acc = v[j]
+        acc = W[_VT, j]
         for q in range(j + 1, rank):
-            acc -= Bt[j, perm[q]] * w[q]
-        w[j] = acc / diagonal[j]
+            acc -= W[_BT + K[_PERM, q], j] * W[_WT, q]
+        W[_WT, j] = acc / W[_RDIAG, j]
     for r in range(m):
-        y_face[r] = 0.0
+        W[_YF, r] = 0.0
     for j in range(rank):
-        y_face[perm[j]] = -w[j] / row_norm[perm[j]]
+        col = K[_PERM, j]
+        W[_YF, col] = -W[_WT, j] / W[_RNORM, col]
     # tau_F = root * Q [v; 0], Q = H_0 ... H_(rank-1).
     for c in range(k):
-        z[c] = v[c] if c < rank else 0.0
+        W[_Z, c] = W[_VT, c] if c < rank else 0.0
     for j in range(rank - 1, -1, -1):
-        col = perm[j]
+        col = K[_PERM, j]
         dot = 0.0
         for c in range(j, k):
-            dot += Bt[c, col] * z[c]
-        factor = beta[j] * dot
+            dot += W[_BT + col, c] * W[_Z, c]
+        factor = W[_BETA, j] * dot
         for c in range(j, k):
-            z[c] -= factor * Bt[c, col]
+            W[_Z, c] -= factor * W[_BT + col, c]
     c = 0
     for i in range(n):
-        if free[i]:
-            x_face[i] = z[c] * root[i]
+        if K[_FREE, i]:
+            W[_XF, i] = W[_Z, c] * W[_ROOT, i]
             c += 1
     return rank
 
 
 @njit(cache=True, error_model="numpy")
-def _range_basis(A, free, U, work) -> int:
-    """``U[:, :rank]`` := an orthonormal basis of the range of the free columns of ``A``
-    (Gram-Schmidt, twice; columns within ``1e-10`` of the span of the others dropped).
-    Returns the rank."""
+def _range_basis(A, W, K) -> int:
+    """Rows ``_BT + m + r``, columns ``:rank`` of ``W`` := an orthonormal basis ``U`` of
+    the range of the free columns of ``A`` (Gram-Schmidt, twice; columns within
+    ``1e-10`` of the span of the others dropped; row ``_Q`` is work). Returns the rank."""
     m, n = A.shape
     basis = 0
     for i in range(n):
-        if not free[i] or basis == m:
+        if not K[_FREE, i] or basis == m:
             continue
         top = 0.0
         for r in range(m):
@@ -271,31 +287,31 @@ def _range_basis(A, free, U, work) -> int:
             continue
         size = 0.0
         for r in range(m):
-            work[r] = A[r, i] / top
-            size += work[r] * work[r]
-        _project_out(U, basis, work)
+            W[_Q, r] = A[r, i] / top
+            size += W[_Q, r] * W[_Q, r]
+        _project_out(W, n, m, basis, _Q)
         left = 0.0
         for r in range(m):
-            left += work[r] * work[r]
+            left += W[_Q, r] * W[_Q, r]
         if left > 1e-20 * size:
             left = np.sqrt(left)
             for r in range(m):
-                U[r, basis] = work[r] / left
+                W[_BT + m + r, basis] = W[_Q, r] / left
             basis += 1
     return basis
 
 
 @njit(cache=True, error_model="numpy")
-def _project_out(U, basis, vector) -> None:
-    """``vector`` minus its part in the range of ``U[:, :basis]`` (orthonormal), twice."""
-    m = vector.shape[0]
+def _project_out(W, n, m, basis, row) -> None:
+    """Row ``row`` of ``W`` (length ``m``) minus its part in the range of the basis of
+    :func:`_range_basis`, twice."""
     for _ in range(2):
         for j in range(basis):
             dot = 0.0
             for r in range(m):
-                dot += U[r, j] * vector[r]
+                dot += W[_BT + m + r, j] * W[row, r]
             for r in range(m):
-                vector[r] -= dot * U[r, j]
+                W[row, r] -= dot * W[_BT + m + r, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -318,29 +334,13 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     when the dual is unbounded (the demand is unreachable), 0 otherwise (iteration
     limit, a singular step: not solved)."""
     m, n = A.shape
-    # One buffer for every work vector (numba allocates each array on the heap).
-    work = np.empty(9 * n + 12 * m + m * m + n * m)
-    s, v, root, x_face, z = work[:n], work[n:2 * n], work[2 * n:3 * n], \
-        work[3 * n:4 * n], work[4 * n:5 * n]
-    ev_alpha, ev_slope = work[5 * n:7 * n], work[7 * n:9 * n]
-    o = 9 * n
-    grad, rhs, q, p, u, y_face = work[o:o + m], work[o + m:o + 2 * m], \
-        work[o + 2 * m:o + 3 * m], work[o + 3 * m:o + 4 * m], work[o + 4 * m:o + 5 * m], \
-        work[o + 5 * m:o + 6 * m]
-    beta, diagonal, row_norm, vt, wt = work[o + 6 * m:o + 7 * m], \
-        work[o + 7 * m:o + 8 * m], work[o + 8 * m:o + 9 * m], work[o + 9 * m:o + 10 * m], \
-        work[o + 10 * m:o + 11 * m]
-    o += 12 * m
-    U = work[o:o + m * m].reshape((m, m))
-    Bt = work[o + m * m:o + m * m + n * m].reshape((n, m))
-    ints = np.empty(5 * n + m, dtype=np.int64)
-    ev_count, order, free, perm = ints[:2 * n], ints[2 * n:4 * n], ints[4 * n:5 * n], \
-        ints[5 * n:]
+    W, K = _work(m, n)
     demand = 0.0
     for r in range(m):
         demand = max(demand, abs(b[r]))
     for i in range(n):
-        root[i] = 1.0 / np.sqrt(2.0 * h[i])
+        W[_DIAG_D, i] = 0.5 / h[i]
+        W[_ROOT, i] = np.sqrt(W[_DIAG_D, i])
     iterations = 0
     previous = np.inf
     while True:
@@ -348,9 +348,9 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
             acc = 0.0
             for r in range(m):
                 acc += A[r, i] * y[r]
-            s[i] = acc
-            raw = -acc / (2.0 * h[i])
-            free[i] = lower[i] < raw and raw < upper[i]
+            W[_S, i] = acc
+            raw = -acc * W[_DIAG_D, i]
+            K[_FREE, i] = lower[i] < raw and raw < upper[i]
             tau[i] = min(max(raw, lower[i]), upper[i])
         residual = 0.0
         size = demand
@@ -361,7 +361,7 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                 term = A[r, i] * tau[i]
                 acc += term
                 terms += abs(term)
-            grad[r] = acc
+            W[_GRAD, r] = acc
             residual = max(residual, abs(acc))
             size = max(size, terms)
         if not residual <= 1e300:
@@ -370,29 +370,29 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
             return 1, iterations  # round-off: nothing left to gain (also b = 0, tau = 0)
         accepted = residual <= _ACCEPT * size
         # The face's own optimum, and whether it is the problem's.
-        rank = _face_solve(A, b, root, free, tau, Bt, beta, diagonal, row_norm, perm, u,
-                           y_face, x_face, vt, wt, z)
+        rank = _face_solve(A, b, tau, W, K)
         basis = 0
         if rank < m:
             # The face's free columns do not span the rows: its multipliers are unique
             # only in the range of those columns (U, orthonormal); outside it they are
             # taken from y, whose held actuators have the right signs by construction.
-            basis = _range_basis(A, free, U, q)
+            basis = _range_basis(A, W, K)
             for r in range(m):
-                rhs[r] = y[r] - y_face[r]
-            _project_out(U, basis, rhs)
+                W[_RHS, r] = y[r] - W[_YF, r]
+            _project_out(W, n, m, basis, _RHS)
             for r in range(m):
-                y_face[r] += rhs[r]
+                W[_YF, r] += W[_RHS, r]
         xmax = 0.0
         for i in range(n):
-            if free[i]:
-                xmax = max(xmax, abs(x_face[i]))
+            if K[_FREE, i]:
+                xmax = max(xmax, abs(W[_XF, i]))
         inside = True   # the face's point keeps its bounds
         optimal = True  # and the face's multipliers have the held actuators' signs
         for i in range(n):
-            if free[i]:
-                width = 1e-10 * abs(x_face[i]) + 1e-13 * xmax
-                if x_face[i] < lower[i] - width or x_face[i] > upper[i] + width:
+            if K[_FREE, i]:
+                x = W[_XF, i]
+                width = 1e-10 * abs(x) + 1e-13 * xmax
+                if x < lower[i] - width or x > upper[i] + width:
                     inside = False
                     break
             elif optimal and lower[i] != upper[i]:
@@ -400,8 +400,9 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                 slope = 2.0 * h[i] * tau[i]
                 magnitude = abs(slope)
                 for r in range(m):
-                    slope += A[r, i] * y_face[r]
-                    magnitude += abs(A[r, i] * y_face[r])
+                    term = A[r, i] * W[_YF, r]
+                    slope += term
+                    magnitude += abs(term)
                 if (tau[i] == upper[i] and slope > 1e-9 * magnitude) or \
                         (tau[i] == lower[i] and slope < -1e-9 * magnitude):
                     optimal = False
@@ -412,91 +413,63 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                 acc = -b[r]
                 terms = 0.0
                 for i in range(n):
-                    value = x_face[i] if free[i] else tau[i]
+                    value = W[_XF, i] if K[_FREE, i] else tau[i]
                     value = min(max(value, lower[i]), upper[i])
-                    acc += A[r, i] * value
-                    terms += abs(A[r, i] * value)
+                    term = A[r, i] * value
+                    acc += term
+                    terms += abs(term)
                 face_residual = max(face_residual, abs(acc))
                 face_size = max(face_size, terms)
             if face_residual <= _ACCEPT * face_size:
                 for i in range(n):
-                    if free[i]:
-                        tau[i] = min(max(x_face[i], lower[i]), upper[i])
+                    if K[_FREE, i]:
+                        tau[i] = min(max(W[_XF, i], lower[i]), upper[i])
                 for r in range(m):
-                    y[r] = y_face[r]
+                    y[r] = W[_YF, r]
                 return 1, iterations
         if iterations >= max_iter or (accepted and residual > 0.25 * previous):
             return (1 if accepted else 0), iterations
         previous = residual
         for r in range(m):
-            p[r] = y_face[r] - y[r]
+            W[_P, r] = W[_YF, r] - y[r]
         if rank < m:
             # If the demand has a part outside the free columns' range, the dual rises
             # linearly along it (no curvature) until a held actuator is freed: go that
             # way (steepest ascent in that subspace).
             for r in range(m):
-                rhs[r] = grad[r]
-            _project_out(U, basis, rhs)
+                W[_RHS, r] = W[_GRAD, r]
+            _project_out(W, n, m, basis, _RHS)
             outside = 0.0
             for r in range(m):
-                outside = max(outside, abs(rhs[r]))
+                outside = max(outside, abs(W[_RHS, r]))
             if outside > 1e-3 * _ACCEPT * size:
                 for r in range(m):
-                    p[r] = rhs[r]
+                    W[_P, r] = W[_RHS, r]
         psi0 = 0.0
         pb = 0.0
         for r in range(m):
-            psi0 += p[r] * grad[r]
-            pb += p[r] * b[r]
+            psi0 += W[_P, r] * W[_GRAD, r]
+            pb += W[_P, r] * b[r]
         if not psi0 > 0.0:
             return (1 if accepted else 0), iterations
         for i in range(n):
             acc = 0.0
             magnitude = 0.0
             for r in range(m):
-                acc += A[r, i] * p[r]
-                magnitude += abs(A[r, i] * p[r])
+                term = A[r, i] * W[_P, r]
+                acc += term
+                magnitude += abs(term)
             # A slope change below round-off is none (a free actuator along a direction
             # orthogonal to its column must not bend the line search).
-            v[i] = acc if abs(acc) > 1e-13 * magnitude else 0.0
-        alpha, left, terms, unbounded = _line_search(s, v, h, lower, upper, psi0, pb,
-                                                     ev_alpha, ev_slope, ev_count, order)
+            W[_V, i] = acc if abs(acc) > 1e-13 * magnitude else 0.0
+        alpha, left, terms, unbounded = _line_search(W, K, h, lower, upper, psi0, pb)
         if unbounded and left > 1e-10 * terms:
             return -1, iterations
         if not alpha > 0.0 or not alpha < np.inf:
             return (1 if accepted else 0), iterations
         for r in range(m):
-            y[r] += alpha * p[r]
+            y[r] += alpha * W[_P, r]
         iterations += 1
-
-
-@njit(cache=True, error_model="numpy")
-def _certified(A, b, cost, tau, y, lower, upper) -> tuple[float, float, float, bool]:
-    """(``max |A tau - b|``, its tolerance's scale, ``sum cost tau^2``, whether ``y``,
-    with the slopes of free zero-cost actuators projected out or as it is, certifies
-    ``tau`` by the duality gap of :mod:`allocation.qp.certificate`); ``tau`` must keep
-    the bounds."""
-    m, n = A.shape
-    worst = 0.0
-    scale = 0.0
-    for r in range(m):
-        row = -b[r]
-        scale = max(scale, abs(b[r]))
-        terms = 0.0
-        for i in range(n):
-            row += A[r, i] * tau[i]
-            terms += abs(A[r, i] * tau[i])
-        if row != row:
-            return np.inf, 0.0, np.inf, False
-        worst = max(worst, abs(row))
-        scale = max(scale, terms)
-    allowance, objective = gap_allowance(A, b, cost, tau)
-    if objective == 0.0 and allowance == 0.0:
-        return worst, scale, objective, True  # every costed effort zero: f = 0 <= f*
-    projected = without_free_slopes(A, cost, tau, lower, upper, y, 1e-9)
-    if duality_gap(A, b, cost, tau, projected, lower, upper) <= allowance:
-        return worst, scale, objective, True
-    return worst, scale, objective, duality_gap(A, b, cost, tau, y, lower, upper) <= allowance
 
 
 @njit(cache=True, error_model="numpy")
@@ -512,14 +485,20 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     smallest = np.inf
     largest = 0.0
     for i in range(n):
-        top = 0.0
-        for r in range(m):
-            top = max(top, abs(A[r, i]))
         acc = 0.0
-        if top > 0.0:
+        for r in range(m):
+            acc += A[r, i] * A[r, i]
+        if not (acc > 1e-300 and acc < 1e300):  # zero, or beyond a plain sum of squares
+            top = 0.0
             for r in range(m):
-                acc += (A[r, i] / top) ** 2
-        norm[i] = top * np.sqrt(acc)
+                top = max(top, abs(A[r, i]))
+            acc = 0.0
+            if top > 0.0:
+                for r in range(m):
+                    acc += (A[r, i] / top) ** 2
+            norm[i] = top * np.sqrt(acc)
+        else:
+            norm[i] = np.sqrt(acc)
         if norm[i] > 0.0:
             smallest = min(smallest, norm[i])
             largest = max(largest, norm[i])
@@ -544,23 +523,49 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     return flag, iterations
 
 
+#: Codes of :func:`solve_certified` (and :func:`dual_newton`'s flags below them).
+CERTIFIED = 2     # OPTIMAL: the demand met and the duality gap proving the optimum
+CONVERGED = 1     # the demand met, no certificate
+UNBOUNDED = -1    # the dual unbounded: the demand is unreachable
+
+
 @njit(cache=True, error_model="numpy")
 def solve_certified(A: np.ndarray, b: np.ndarray, h: np.ndarray, cost: np.ndarray,
                     lower: np.ndarray, upper: np.ndarray,
-                    tau: np.ndarray) -> tuple[int, int, float, float, float, bool]:
-    """:func:`solve_scaled` from ``y = 0`` with the tie-break cost ``h``, then the
-    certificate with the true ``cost``, in one compiled call; ``tau`` receives the
-    point (inside the bounds).
+                    tau: np.ndarray) -> tuple[int, int, float, float, float]:
+    """:func:`solve_scaled` from ``y = 0`` with the tie-break cost ``h``, then the demand
+    tolerance and the certificate with the true ``cost``, in one compiled call; ``tau``
+    receives the point (inside the bounds).
 
-    Returns (flag, iterations, ``max |A tau - b|``, its tolerance's scale (times the
-    residual tolerance: the demand tolerance), objective, proven)."""
+    Returns (code, iterations, ``max |A tau - b|``, the demand tolerance, objective):
+    code :data:`CERTIFIED` when the residual is within the tolerance and the duality gap
+    proves ``tau`` optimal, :data:`CONVERGED` when not proven, 0 (not solved) or
+    :data:`UNBOUNDED` from :func:`dual_newton`."""
     m, n = A.shape
     y = np.zeros(m)
     flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n)
     if flag != 1:
-        return flag, iterations, np.inf, 0.0, np.inf, False
-    residual, scale, objective, proven = _certified(A, b, cost, tau, y, lower, upper)
-    return flag, iterations, residual, scale, objective, proven
+        return flag, iterations, np.inf, 0.0, np.inf
+    residual, scale, objective, proven = certify_point(A, b, cost, tau, y, lower, upper)
+    tolerance = RESIDUAL_TOL * scale
+    code = CERTIFIED if proven and residual <= tolerance else CONVERGED
+    return code, iterations, residual, tolerance, objective
+
+
+def entry_point(dispatcher, *args):
+    """The compiled function behind the numba ``dispatcher`` for the types of ``args``
+    (compiled or loaded now by calling it on them): callable without numba's dispatch,
+    which resolves the arguments' types on every call (about half a microsecond for
+    seven read-only arrays, more than the solve of a small problem). The caller must
+    pass exactly those types (dtype, dimensions, layout); the dispatcher itself if numba
+    does not expose the entry point."""
+    from numba import typeof
+
+    dispatcher(*args)
+    try:
+        return dispatcher.overloads[tuple(typeof(arg) for arg in args)].entry_point
+    except (AttributeError, KeyError, TypeError):  # another numba: the safe way
+        return dispatcher
 
 
 # -- stage one: the bounded least squares -----------------------------------------------
@@ -947,7 +952,7 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
     if lam < np.inf:
         for r in range(m):
             y[r] += lam * w[r]
-    residual, scale2, objective, proven = _certified(A, reached, cost, tau, y, lower, upper)
+    residual, scale2, objective, proven = certify_point(A, reached, cost, tau, y, lower, upper)
     if not proven or not residual <= RESIDUAL_TOL * scale2:
         return UNPROVEN, least, np.inf, np.inf, np.inf
     worst = 0.0

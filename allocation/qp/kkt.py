@@ -2,6 +2,10 @@
 
 In numpy the dozen small vector operations of the check cost more than DAQP's whole
 solve on the UVMS problem; compiled they cost a fraction of a microsecond.
+:func:`without_free_slopes` is :func:`allocation.qp.certificate.without_free_slopes`
+written without temporary arrays (the same operations in the same order, so the same
+result to the last bit: a test compares them), 10x cheaper, since numba allocates every
+temporary on the heap.
 """
 
 from __future__ import annotations
@@ -9,7 +13,95 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .certificate import duality_gap, gap_allowance, without_free_slopes
+from .certificate import duality_gap, gap_allowance
+
+
+@njit(cache=True, error_model="numpy")
+def without_free_slopes(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: np.ndarray,
+                        upper: np.ndarray, y: np.ndarray, active_tol: float = 1e-9) -> np.ndarray:
+    """``y`` minus its part in the span of the columns of the zero-cost actuators strictly
+    inside their bounds (:func:`allocation.qp.certificate.without_free_slopes`: modified
+    Gram-Schmidt over those columns, twice, dependent ones dropped, then one
+    projection), with one work array."""
+    m, n = A.shape
+    work = np.empty(m * m + m + m)
+    basis = work[:m * m].reshape((m, m))
+    v = work[m * m:m * m + m]
+    out = work[m * m + m:]
+    rank = 0
+    for i in range(n):
+        if cost[i] != 0.0 or rank == m:
+            continue
+        width = active_tol * max(abs(tau[i]), 1e-300)
+        if not (tau[i] > lower[i] + width and tau[i] < upper[i] - width):
+            continue
+        total = 0.0
+        for r in range(m):
+            v[r] = A[r, i]
+            total += v[r] * v[r]
+        size = np.sqrt(total)
+        if size == 0.0:
+            continue
+        for _ in range(2):  # twice is enough (Kahan-Parlett)
+            for k in range(rank):
+                dot = 0.0
+                for r in range(m):
+                    dot += basis[r, k] * v[r]
+                for r in range(m):
+                    v[r] -= dot * basis[r, k]
+        total = 0.0
+        for r in range(m):
+            total += v[r] * v[r]
+        left = np.sqrt(total)
+        if left > 1e-10 * size:
+            for r in range(m):
+                basis[r, rank] = v[r] / left
+            rank += 1
+    for r in range(m):
+        out[r] = y[r]
+    for k in range(rank):
+        dot = 0.0
+        for r in range(m):
+            dot += basis[r, k] * out[r]
+        for r in range(m):
+            out[r] -= dot * basis[r, k]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def certify_point(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarray,
+                  y: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray) -> tuple[float, float, float, bool]:
+    """(``max |A tau - b|``, its tolerance's scale, ``sum cost tau^2``, whether ``y``,
+    with the slopes of free zero-cost actuators projected out or as it is, certifies
+    ``tau`` by the duality gap of :mod:`allocation.qp.certificate`); ``tau`` must keep
+    the bounds. The tolerance is
+    :meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s scale (``max |b|``
+    and ``max_p sum_i |A_pi tau_i|``), to be multiplied by the residual tolerance."""
+    m, n = A.shape
+    worst = 0.0
+    scale = 0.0
+    for p in range(m):
+        row = -b[p]
+        scale = max(scale, abs(b[p]))
+        terms = 0.0
+        for i in range(n):
+            row += A[p, i] * tau[i]
+            terms += abs(A[p, i] * tau[i])
+        if row != row:  # NaN: no demand is met
+            return np.inf, 0.0, np.inf, False
+        worst = max(worst, abs(row))
+        scale = max(scale, terms)
+    allowance, objective = gap_allowance(A, b, cost, tau)
+    if objective == 0.0 and allowance == 0.0:
+        # Every cost zero, or every costed effort exactly zero: f = 0 <= f*.
+        return worst, scale, objective, True
+    # A true optimum's multipliers have no slope on free zero-cost actuators; a solver's
+    # tie-break leaves them one, which projecting out removes (a no-op otherwise).
+    projected = without_free_slopes(A, cost, tau, lower, upper, y, 1e-9)
+    if duality_gap(A, b, cost, tau, projected, lower, upper) <= allowance:
+        return worst, scale, objective, True
+    return worst, scale, objective, duality_gap(A, b, cost, tau, y, lower, upper) <= allowance
 
 
 @njit(cache=True, error_model="numpy")

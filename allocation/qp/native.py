@@ -29,7 +29,14 @@ from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
 from ..result import Status
 from ..settings import RESIDUAL_TOL, solver_settings
-from .boxqp import SOLVED, least_residual_two_stage, solve_certified
+from .boxqp import (
+    CERTIFIED,
+    CONVERGED,
+    SOLVED,
+    entry_point,
+    least_residual_two_stage,
+    solve_certified,
+)
 from .certificate import certifies
 from .formulation import recover, tie_break_cost
 from .kkt import clip_certify_measure
@@ -37,6 +44,10 @@ from .kkt import clip_certify_measure
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
 _ONES: dict[int, np.ndarray] = {}  # read-only unit demand weights per m (one kernel type)
+# boxqp.solve_certified's compiled entry point for an AllocationProblem's arrays (C-ordered,
+# read-only float64; tau writable), resolved on first use: numba's dispatch, which
+# resolves the argument types on every call, costs more than the solve of the UVMS problem.
+_KERNEL: list = [None]
 
 
 def _unit_weights(m: int) -> np.ndarray:
@@ -108,16 +119,19 @@ class FastQP(Allocator):
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         actuators = problem.actuators
         tau = np.empty(actuators.n)
-        flag, iterations, residual, scale, objective, proven = solve_certified(
-            problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
-            problem.upper, tau)
-        if proven:
-            tolerance = RESIDUAL_TOL * scale
-            if residual <= tolerance:
-                return Outcome(tau, Status.OPTIMAL, {"solver": "qp", "path": "boxqp",
-                                                     "iterations": iterations},
-                               residual, 0.0, objective, tolerance, True)
-        if flag != 1 and problem.demand_policy == "least_residual":
+        args = (problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
+                problem.upper, tau)
+        kernel = _KERNEL[0]
+        if kernel is None or type(problem) is not AllocationProblem:
+            kernel = solve_certified
+            if type(problem) is AllocationProblem:  # every array C-ordered, read-only
+                _KERNEL[0] = entry_point(solve_certified, *args)
+        code, iterations, residual, tolerance, objective = kernel(*args)
+        if code == CERTIFIED:
+            return Outcome(tau, Status.OPTIMAL, {"solver": "qp", "path": "boxqp",
+                                                 "iterations": iterations},
+                           residual, 0.0, objective, tolerance, True)
+        if code != CONVERGED and problem.demand_policy == "least_residual":
             outcome = self._two_stage(problem, tau)
             if outcome is not None:
                 return outcome
