@@ -29,6 +29,7 @@ from allocation.realtime.wls import (
     active_set,
     wls_kernel,
 )
+from allocation.testing.conformance import replay
 from allocation.testing.families import ALL_FAMILIES, draw_case
 from allocation.testing.strategies import any_cases
 
@@ -163,14 +164,19 @@ class ExactWls:
 
 def assert_wls_optimal(problem: AllocationProblem, tau: np.ndarray, gamma: float,
                        working, rtol: float = 1e-9) -> float:
-    """``tau`` within the bounds and its objective within ``rtol`` of the exact optimum
-    (plus the round-off of storing that optimum as floats, times 10); returns the gap."""
+    """``tau`` within the bounds and its objective within ``rtol`` of the exact optimum,
+    plus 10 times what storing the optimum as floats costs (that rounding, and the
+    residual's change from a few ulps of every entry, weighed by ``gamma``); returns the
+    relative gap."""
     assert problem.bound_violation(tau) == 0.0
     exact = ExactWls(problem, gamma)
     optimum = exact.optimum(working, tau)
     best = exact.objective(optimum)
     stored = np.clip(np.array([float(v) for v in optimum]), problem.lower, problem.upper)
-    floor = exact.objective(stored) - best
+    q = np.ones(problem.m) if problem.demand_weights is None else problem.demand_weights ** 2
+    ulps = gamma * float(q @ (4 * np.finfo(float).eps * (np.abs(problem.A) @ np.abs(stored)))
+                         ** 2)
+    floor = exact.objective(stored) - best + Fraction(ulps)
     gap = exact.objective(tau) - best
     assert gap <= rtol * best + 10 * floor, \
         f"objective {float(exact.objective(tau))!r} above the exact optimum {float(best)!r} " \
@@ -301,6 +307,19 @@ def test_wls_warm_start_gives_the_same_result():
             started = make_allocator("wls").allocate(problem, warm_start=start)
             assert np.abs(started.tau - fresh.tau).max() <= 1e-9 * scale
     assert at_once >= 0.9 * 2 * len(cases)
+
+
+@pytest.mark.parametrize(("family", "seed"), [
+    # Found by a 10^4-case campaign (seed 1): the active set went round in circles on
+    # round-off multipliers until the cap, 100 iterations, at the optimum all along.
+    ("overall_scales", 1001584), ("all_zero_cost", 1001837), ("all_zero_cost", 1003112),
+    ("all_zero_cost", 1003775)])
+def test_wls_stops_where_round_off_goes_in_circles(family, seed):
+    problem = replay(family, seed).problem
+    result = make_allocator("wls").allocate(problem)
+    assert result.info["converged"] and result.info["iterations"] < 60
+    assert_wls_optimal(problem, result.tau, DEFAULT_GAMMA, result.info["working_set"],
+                       rtol=1e-9 if family != "overall_scales" else 1e-6)
 
 
 def test_wls_keeps_a_working_set_per_shape():

@@ -29,9 +29,11 @@ squares ``[sqrt(gamma) W_v A_f; W_u,f]`` on unit-norm columns as a fallback when
 system is too ill-conditioned (when what its solution misses of the sub-problem's
 stationarity could move the objective by 1e-12 relative). The multipliers' sign test is
 relative to the terms that sum to them (QCAT tests against ``-eps`` absolutely, which
-stalls on round-off at other scales), and a bound released and re-entered at once
-without a move is not released again until the point moves (its multiplier's sign was
-round-off: no cycling). Dead actuators (``lower == upper``) stay in the working set.
+stalls on round-off at other scales), a bound released and re-entered at once without a
+move is not released again until the point moves (its multiplier's sign was round-off),
+and two feasible iterates in a row that do not lower the objective by 1e-12 (relative)
+end the iterations (in exact arithmetic each release lowers it: round-off is going in
+circles). Dead actuators (``lower == upper``) stay in the working set.
 The allocator keeps the last working set per problem shape ``(m, n)`` and starts the
 next call from it (as QCAT's ``qp_sim`` feeds ``W`` back), so a controller's next step
 usually takes one iteration. The iterations run in a compiled kernel (numba,
@@ -65,6 +67,9 @@ DEFAULT_MAX_ITERATIONS = 100
 #: round-off of its dual solution may cause (else the stacked least squares solves it).
 _SIGN_RTOL = 1e-10
 _STATIONARY_RTOL = 1e-9
+#: The least relative decrease of the objective between feasible iterates that counts as
+#: progress (see :func:`active_set`).
+_PROGRESS_RTOL = 1e-12
 
 
 def check_gamma(gamma, name: str = "gamma") -> float:
@@ -162,6 +167,7 @@ def active_set(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
     # not released again until the point moves (no cycling on it).
     stuck = np.zeros(n, dtype=bool)
     released = -1
+    best, stalls = np.inf, 0
     for iteration in range(1, max_iterations + 1):
         inverse = np.where(free, inverse_all, 0.0)
         held = np.where(free, 0.0, tau)
@@ -179,7 +185,14 @@ def active_set(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
             multipliers = W * (slope - w * tau)
             scale = np.abs(y).dot(np.abs(A)) + w * np.abs(tau)
             wrong = live & (W != 0) & ~stuck & (multipliers < -_SIGN_RTOL * scale)
-            if not wrong.any():
+            # After a release the next feasible point is cheaper in exact arithmetic: two
+            # in a row that are not (by _PROGRESS_RTOL) are round-off going in circles.
+            objective = w.dot(tau * tau) + regularisation.dot(y * y)
+            if objective < best * (1.0 - _PROGRESS_RTOL):
+                best, stalls = objective, 0
+            else:
+                stalls += 1
+            if not wrong.any() or stalls >= 2:
                 return tau, W, iteration, True
             released = int(np.argmin(np.where(wrong, multipliers, np.inf)))
             W[released] = 0
@@ -254,6 +267,8 @@ def wls_kernel(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
     x = np.zeros(n)
     stuck = np.zeros(n, dtype=np.bool_)
     released = -1
+    best = np.inf
+    stalls = 0
     for iteration in range(1, max_iterations + 1):
         for k in range(m):
             s = b[k]
@@ -328,6 +343,18 @@ def wls_kernel(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
                     tau[i] = x[i]
             if moved:
                 stuck[:] = False
+            objective = 0.0  # as in active_set: no progress twice is round-off
+            for i in range(n):
+                objective += w[i] * tau[i] * tau[i]
+            for k in range(m):
+                objective += regularisation[k] * y[k] * y[k]
+            if objective < best * (1.0 - _PROGRESS_RTOL):
+                best = objective
+                stalls = 0
+            else:
+                stalls += 1
+            if stalls >= 2:
+                return tau, W, iteration, CONVERGED
             release = -1
             most = 0.0
             for i in range(n):
