@@ -274,9 +274,12 @@ class Allocator(ABC):
         """
         return self._timed(self._solve_reusing, problem, warm_start)
 
-    def _timed(self, solve, problem: AllocationProblem,
-               warm_start: np.ndarray | None) -> Allocation:
-        start = perf_counter()
+    def _timed(self, solve, problem: AllocationProblem, warm_start: np.ndarray | None,
+               start: float | None = None) -> Allocation:
+        """``solve(problem, warm_start)`` checked and timed (the class docs); ``start``:
+        the ``perf_counter()`` the call began at, when the caller did work before."""
+        if start is None:
+            start = perf_counter()
         if warm_start is not None or type(problem) is not AllocationProblem:
             _check_call(problem, warm_start)
         self._validate(problem)

@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from ..settings import RESIDUAL_TOL
-from .kkt import certify_point
+from .kkt import certify_into, certify_point
 
 _EPS = 2.220446049250313e-16
 #: A result is accepted when its residual is this far inside the demand tolerance.
@@ -69,17 +69,17 @@ UNPROVEN = 0      # something did not check out: leave it to the general path
 # Rows of the float work array of dual_newton (one heap allocation: numba allocates every
 # array, and every view costs reference counting, on the hot path).
 _S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS = 0, 1, 2, 3, 4, 5, 6, 7  # n (2 n: _EVA, _EVS)
-_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT = range(8, 19)  # m
-_BT = 19  # then m rows of B (n columns), then m rows of the range basis U (m columns)
+_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y = range(8, 20)  # m
+_BT = 20  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
 # Rows of the integer work array.
-_EVC, _ORDER, _FREE, _PERM = 0, 1, 2, 3
+_EVC, _ORDER, _FREE, _PERM, _LIVE, _IDX = 0, 1, 2, 3, 4, 5
 
 
 @njit(cache=True, error_model="numpy")
 def _work(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The float and integer work arrays of :func:`dual_newton` for ``A`` ``(m, n)``."""
     width = max(2 * n, m, 1)
-    return np.empty((_BT + 2 * m, width)), np.empty((4, width), dtype=np.int64)
+    return np.empty((_BT + 2 * m + 2, width)), np.empty((6, width), dtype=np.int64)
 
 
 @njit(cache=True, error_model="numpy")
@@ -166,73 +166,52 @@ def _line_search(W, K, h, lower, upper, psi0, pb):
 def _face_solve(A, b, tau, W, K) -> int:
     """The optimum of the face of free actuators ``K[_FREE]`` (the others held at
     ``tau``): ``min sum h tau_F^2`` subject to ``A_F tau_F = b - A_B tau_B``, by
-    Householder QR with column pivoting of ``B^T``, ``B = A_F D_F^(1/2)`` (row ``_ROOT``:
-    ``sqrt(D) = 1 / sqrt(2 h)``) with unit-norm rows (rows with no free actuator, or
-    dependent on the others, dropped). Row ``_XF`` receives ``tau_i`` for the free ``i``
-    (``root_i (Q v)_i``: no cancellation, whatever the spread of ``h``), row ``_YF``
-    the multipliers (0 on dropped rows). Returns the rank."""
+    Householder QR of ``B^T``, ``B = A_F D_F^(1/2)`` (row ``_ROOT``: ``sqrt(D) =
+    1 / sqrt(2 h)``) with unit-norm rows; with column pivoting (rows with no free
+    actuator, or dependent on the others, dropped) when the plain factorisation meets a
+    pivot below ``1e-6``. Row ``_XF`` receives ``tau_i`` for the free ``i`` (``root_i
+    (Q v)_i``: no cancellation, whatever the spread of ``h``), row ``_YF`` the
+    multipliers (0 on dropped rows). Returns the rank."""
     m, n = A.shape
     k = 0
     for i in range(n):
         if K[_FREE, i]:
+            K[_IDX, k] = i
             k += 1
     # B (m, k) in rows _BT..: row r is row r of A over the free actuators, times root.
     for r in range(m):
         acc = b[r]
-        c = 0
-        total = 0.0
         for i in range(n):
-            if K[_FREE, i]:
-                value = A[r, i] * W[_ROOT, i]
-                W[_BT + r, c] = value
-                total += value * value
-                c += 1
-            else:
+            if not K[_FREE, i]:
                 acc -= A[r, i] * tau[i]
+        total = 0.0
+        for c in range(k):
+            i = K[_IDX, c]
+            value = A[r, i] * W[_ROOT, i]
+            W[_BT + r, c] = value
+            total += value * value
         K[_PERM, r] = r
         if total > 0.0:
             norm = np.sqrt(total)
             W[_RNORM, r] = norm
+            inverse = 1.0 / norm
             for c in range(k):
-                W[_BT + r, c] /= norm
-            W[_U, r] = acc / norm
+                W[_BT + r, c] *= inverse
+            W[_U, r] = acc * inverse
         else:
             W[_RNORM, r] = 0.0
             W[_U, r] = acc
-    rank = 0
-    for j in range(min(k, m)):
-        best = -1
-        best_norm = 0.0
-        for r in range(j, m):
-            col = K[_PERM, r]
-            if W[_RNORM, col] == 0.0:
-                continue
-            acc = 0.0
-            for c in range(j, k):
-                acc += W[_BT + col, c] * W[_BT + col, c]
-            if acc > best_norm:
-                best, best_norm = r, acc
-        if best < 0 or best_norm <= 1e-24:
-            break
-        K[_PERM, j], K[_PERM, best] = K[_PERM, best], K[_PERM, j]
-        col = K[_PERM, j]
-        norm = np.sqrt(best_norm)
-        alpha = -norm if W[_BT + col, j] >= 0.0 else norm
-        W[_BT + col, j] -= alpha
-        vv = 0.0
-        for c in range(j, k):
-            vv += W[_BT + col, c] * W[_BT + col, c]
-        W[_BETA, j] = 2.0 / vv
-        for r in range(j + 1, m):
-            other = K[_PERM, r]
-            dot = 0.0
-            for c in range(j, k):
-                dot += W[_BT + col, c] * W[_BT + other, c]
-            factor = W[_BETA, j] * dot
-            for c in range(j, k):
-                W[_BT + other, c] -= factor * W[_BT + col, c]
-        W[_RDIAG, j] = alpha  # R[j, j]; column j below the diagonal holds the vector
-        rank += 1
+    rank = _householder(W, K, m, k, False)
+    if rank < 0:  # a small pivot: again from the start, pivoting
+        for r in range(m):
+            norm = W[_RNORM, r]
+            if norm > 0.0:
+                inverse = 1.0 / norm
+                for c in range(k):
+                    i = K[_IDX, c]
+                    W[_BT + r, c] = A[r, i] * W[_ROOT, i] * inverse
+            K[_PERM, r] = r
+        rank = _householder(W, K, m, k, True)
     # R^T v = u (permuted), R[q, j] = B^T[q, perm[j]] above the diagonal.
     for j in range(rank):
         col = K[_PERM, j]
@@ -262,11 +241,62 @@ def _face_solve(A, b, tau, W, K) -> int:
         factor = W[_BETA, j] * dot
         for c in range(j, k):
             W[_Z, c] -= factor * W[_BT + col, c]
-    c = 0
-    for i in range(n):
-        if K[_FREE, i]:
-            W[_XF, i] = W[_Z, c] * W[_ROOT, i]
-            c += 1
+    for c in range(k):
+        i = K[_IDX, c]
+        W[_XF, i] = W[_Z, c] * W[_ROOT, i]
+    return rank
+
+
+@njit(cache=True, error_model="numpy")
+def _householder(W, K, m, k, pivoting) -> int:
+    """Householder QR of ``B^T`` (rows ``_BT..`` of ``W`` hold ``B``, ``m`` by ``k``) in
+    place, its row order in ``K[_PERM]``; without ``pivoting``, -1 as soon as a pivot
+    falls below ``1e-6`` (the rows have unit norm), else the numerical rank."""
+    rank = 0
+    for j in range(min(k, m)):
+        if pivoting:
+            best = -1
+            best_norm = 0.0
+            for r in range(j, m):
+                col = K[_PERM, r]
+                if W[_RNORM, col] == 0.0:
+                    continue
+                acc = 0.0
+                for c in range(j, k):
+                    acc += W[_BT + col, c] * W[_BT + col, c]
+                if acc > best_norm:
+                    best, best_norm = r, acc
+            if best < 0 or best_norm <= 1e-24:
+                break
+            K[_PERM, j], K[_PERM, best] = K[_PERM, best], K[_PERM, j]
+        else:
+            best_norm = 0.0
+            if W[_RNORM, j] != 0.0:
+                for c in range(j, k):
+                    best_norm += W[_BT + j, c] * W[_BT + j, c]
+            if best_norm <= 1e-12:
+                return -1
+        col = K[_PERM, j]
+        norm = np.sqrt(best_norm)
+        alpha = -norm if W[_BT + col, j] >= 0.0 else norm
+        W[_BT + col, j] -= alpha
+        vv = 0.0
+        for c in range(j, k):
+            vv += W[_BT + col, c] * W[_BT + col, c]
+        beta = 2.0 / vv
+        W[_BETA, j] = beta
+        for r in range(j + 1, m):
+            other = K[_PERM, r]
+            dot = 0.0
+            for c in range(j, k):
+                dot += W[_BT + col, c] * W[_BT + other, c]
+            factor = beta * dot
+            for c in range(j, k):
+                W[_BT + other, c] -= factor * W[_BT + col, c]
+        W[_RDIAG, j] = alpha  # R[j, j]; column j below the diagonal holds the vector
+        rank += 1
+    if not pivoting and rank < m:
+        return -1  # fewer free actuators than rows: the pivoted factorisation decides
     return rank
 
 
@@ -335,12 +365,27 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     limit, a singular step: not solved)."""
     m, n = A.shape
     W, K = _work(m, n)
+    return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K)
+
+
+@njit(cache=True, error_model="numpy")
+def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, int]:
+    """:func:`dual_newton` on the work arrays of :func:`_work` (at least that size)."""
+    m, n = A.shape
     demand = 0.0
     for r in range(m):
         demand = max(demand, abs(b[r]))
     for i in range(n):
         W[_DIAG_D, i] = 0.5 / h[i]
         W[_ROOT, i] = np.sqrt(W[_DIAG_D, i])
+        live = lower[i] != upper[i]
+        if live:
+            live = False
+            for r in range(m):
+                if A[r, i] != 0.0:
+                    live = True
+                    break
+        K[_LIVE, i] = live  # dead actuators and zero columns: never free (t is constant)
     iterations = 0
     previous = np.inf
     while True:
@@ -350,7 +395,7 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                 acc += A[r, i] * y[r]
             W[_S, i] = acc
             raw = -acc * W[_DIAG_D, i]
-            K[_FREE, i] = lower[i] < raw and raw < upper[i]
+            K[_FREE, i] = K[_LIVE, i] and lower[i] < raw and raw < upper[i]
             tau[i] = min(max(raw, lower[i]), upper[i])
         residual = 0.0
         size = demand
@@ -474,12 +519,13 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
 
 @njit(cache=True, error_model="numpy")
 def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
-                 upper: np.ndarray, y: np.ndarray, tau: np.ndarray,
-                 max_iter: int) -> tuple[int, int]:
+                 upper: np.ndarray, y: np.ndarray, tau: np.ndarray, max_iter: int,
+                 W: np.ndarray, K: np.ndarray) -> tuple[int, int]:
     """:func:`dual_newton` in unit-norm columns when the column norms spread over more
     than three decades (an exact change of variables, ``x_i = |a_i| tau_i``: the multipliers
     are the same; columns over many decades otherwise leave ``t(y)`` at the mercy of
-    round-off in ``y``); ``tau`` is mapped back and clipped to the original bounds."""
+    round-off in ``y``); ``tau`` is mapped back and clipped to the original bounds.
+    ``W``, ``K``: work arrays of :func:`_work`."""
     m, n = A.shape
     norm = np.empty(n)
     smallest = np.inf
@@ -503,7 +549,7 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
             smallest = min(smallest, norm[i])
             largest = max(largest, norm[i])
     if not largest > 1e3 * smallest:
-        return dual_newton(A, b, h, lower, upper, y, tau, max_iter)
+        return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K)
     work = np.empty(m * n + 3 * n)
     As = work[:m * n].reshape((m, n))
     hs, ls, us = work[m * n:m * n + n], work[m * n + n:m * n + 2 * n], work[m * n + 2 * n:]
@@ -516,7 +562,7 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
         us[i] = upper[i] * c
         if lower[i] == upper[i]:
             us[i] = ls[i]
-    flag, iterations = dual_newton(As, b, hs, ls, us, y, tau, max_iter)
+    flag, iterations = _dual_newton(As, b, hs, ls, us, y, tau, max_iter, W, K)
     for i in range(n):
         c = norm[i] if norm[i] > 0.0 else 1.0
         tau[i] = min(max(tau[i] / c, lower[i]), upper[i])
@@ -542,11 +588,15 @@ def solve_certified(A: np.ndarray, b: np.ndarray, h: np.ndarray, cost: np.ndarra
     proves ``tau`` optimal, :data:`CONVERGED` when not proven, 0 (not solved) or
     :data:`UNBOUNDED` from :func:`dual_newton`."""
     m, n = A.shape
-    y = np.zeros(m)
-    flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n)
+    W, K = _work(m, n)
+    y = W[_Y, :m]
+    for r in range(m):
+        y[r] = 0.0
+    flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n, W, K)
     if flag != 1:
         return flag, iterations, np.inf, 0.0, np.inf
-    residual, scale, objective, proven = certify_point(A, b, cost, tau, y, lower, upper)
+    residual, scale, objective, proven = certify_into(A, b, cost, tau, y, lower, upper,
+                                                      W[_BT:])
     tolerance = RESIDUAL_TOL * scale
     code = CERTIFIED if proven and residual <= tolerance else CONVERGED
     return code, iterations, residual, tolerance, objective

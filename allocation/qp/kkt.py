@@ -23,11 +23,19 @@ def without_free_slopes(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower:
     inside their bounds (:func:`allocation.qp.certificate.without_free_slopes`: modified
     Gram-Schmidt over those columns, twice, dependent ones dropped, then one
     projection), with one work array."""
+    m = A.shape[0]
+    work = np.empty((m + 2, max(m, 1)))
+    return _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work)
+
+
+@njit(cache=True, error_model="numpy")
+def _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work) -> np.ndarray:
+    """:func:`without_free_slopes` in ``work`` (at least ``(m + 2, m)``: the basis in
+    its first ``m`` rows, the column in row ``m``, the result, returned, in row
+    ``m + 1``)."""
     m, n = A.shape
-    work = np.empty(m * m + m + m)
-    basis = work[:m * m].reshape((m, m))
-    v = work[m * m:m * m + m]
-    out = work[m * m + m:]
+    v = work[m]
+    out = work[m + 1, :m]
     rank = 0
     for i in range(n):
         if cost[i] != 0.0 or rank == m:
@@ -46,25 +54,25 @@ def without_free_slopes(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower:
             for k in range(rank):
                 dot = 0.0
                 for r in range(m):
-                    dot += basis[r, k] * v[r]
+                    dot += work[r, k] * v[r]
                 for r in range(m):
-                    v[r] -= dot * basis[r, k]
+                    v[r] -= dot * work[r, k]
         total = 0.0
         for r in range(m):
             total += v[r] * v[r]
         left = np.sqrt(total)
         if left > 1e-10 * size:
             for r in range(m):
-                basis[r, rank] = v[r] / left
+                work[r, rank] = v[r] / left
             rank += 1
     for r in range(m):
         out[r] = y[r]
     for k in range(rank):
         dot = 0.0
         for r in range(m):
-            dot += basis[r, k] * out[r]
+            dot += work[r, k] * out[r]
         for r in range(m):
-            out[r] -= dot * basis[r, k]
+            out[r] -= dot * work[r, k]
     return out
 
 
@@ -78,6 +86,13 @@ def certify_point(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarra
     the bounds. The tolerance is
     :meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s scale (``max |b|``
     and ``max_p sum_i |A_pi tau_i|``), to be multiplied by the residual tolerance."""
+    m = A.shape[0]
+    return certify_into(A, b, cost, tau, y, lower, upper, np.empty((m + 2, max(m, 1))))
+
+
+@njit(cache=True, error_model="numpy")
+def certify_into(A, b, cost, tau, y, lower, upper, work) -> tuple[float, float, float, bool]:
+    """:func:`certify_point` with the work array of :func:`_without_free_slopes`."""
     m, n = A.shape
     worst = 0.0
     scale = 0.0
@@ -98,7 +113,7 @@ def certify_point(A: np.ndarray, b: np.ndarray, cost: np.ndarray, tau: np.ndarra
         return worst, scale, objective, True
     # A true optimum's multipliers have no slope on free zero-cost actuators; a solver's
     # tie-break leaves them one, which projecting out removes (a no-op otherwise).
-    projected = without_free_slopes(A, cost, tau, lower, upper, y, 1e-9)
+    projected = _without_free_slopes(A, cost, tau, lower, upper, y, 1e-9, work)
     if duality_gap(A, b, cost, tau, projected, lower, upper) <= allowance:
         return worst, scale, objective, True
     return worst, scale, objective, duality_gap(A, b, cost, tau, y, lower, upper) <= allowance

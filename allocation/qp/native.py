@@ -22,12 +22,15 @@ unreachable demand (two stages), a rank-deficient ``A`` (row reduction) or a fai
 
 from __future__ import annotations
 
+from functools import partial
+from time import perf_counter
+
 import daqp
 import numpy as np
 
 from ..base import Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
-from ..result import Status
+from ..result import Allocation, Status, make_allocation
 from ..settings import RESIDUAL_TOL, solver_settings
 from .boxqp import (
     CERTIFIED,
@@ -116,6 +119,33 @@ class FastQP(Allocator):
         self._workspaces: dict[tuple[int, int], _Workspace] = {}
         self._rescue = None
 
+    def allocate(self, problem: AllocationProblem,
+                 warm_start: np.ndarray | None = None) -> Allocation:
+        """:meth:`~allocation.base.Allocator.allocate`. A result the compiled method
+        certified (the demand met within its tolerance, the bounds kept exactly, the
+        optimum proven by the duality gap for the true cost: what the base class checks of
+        an OPTIMAL claim) is returned at once; every other call goes through the base
+        class's checks, its time included."""
+        start = perf_counter()
+        kernel = _KERNEL[0]
+        if kernel is None or warm_start is not None or type(problem) is not AllocationProblem:
+            return self._timed(self._solve, problem, warm_start)
+        self._validate(problem)
+        actuators = problem.actuators
+        tau = np.empty(actuators.n)
+        try:
+            code, iterations, residual, _, objective = kernel(
+                problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
+                problem.upper, tau)
+        except Exception:  # the base class's path runs it again and reports it
+            return self._timed(self._solve, problem, warm_start, start)
+        if code == CERTIFIED:
+            return make_allocation(tau, Status.OPTIMAL, objective, residual, 0.0,
+                                   perf_counter() - start,
+                                   {"solver": "qp", "path": "boxqp", "iterations": iterations},
+                                   problem)
+        return self._timed(partial(self._after_kernel, code, tau), problem, warm_start, start)
+
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         actuators = problem.actuators
         tau = np.empty(actuators.n)
@@ -131,6 +161,12 @@ class FastQP(Allocator):
             return Outcome(tau, Status.OPTIMAL, {"solver": "qp", "path": "boxqp",
                                                  "iterations": iterations},
                            residual, 0.0, objective, tolerance, True)
+        return self._after_kernel(code, tau, problem, warm_start)
+
+    def _after_kernel(self, code: int, tau: np.ndarray, problem: AllocationProblem,
+                      warm_start: np.ndarray | None) -> Outcome:
+        """What follows a compiled solve that certified nothing (``code``, its last point
+        ``tau``): the compiled two stages when the demand looks unreachable, else DAQP."""
         if code != CONVERGED and problem.demand_policy == "least_residual":
             outcome = self._two_stage(problem, tau)
             if outcome is not None:
