@@ -175,21 +175,24 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
     for name, limit in ALLOCATOR_SHARE_TARGETS.items():
         if name in allocators:
             summary = allocators[name]["summary"]
-            allocator_s, _, ratio = time_split(summary)
+            allocator_s, _, _, ratio = time_split(summary)
             share_targets[name] = {"target": limit, "ratio": ratio, "allocator_s": allocator_s,
                                    "wall_s": summary["wall_time_s"], "met": ratio <= limit}
     return {"scenario": first[0], "seed": first[1], "allocators": allocators,
             "targets": targets, "share_targets": share_targets}, series
 
 
-def time_split(summary: dict[str, Any]) -> tuple[float, float, float]:
-    """``(allocator s, rest s, wall / allocator)`` of a run's summary: its allocator calls
-    (``allocator_time_s``), everything else in its wall time, and their ratio (NaN when
-    no allocator time was recorded)."""
+def time_split(summary: dict[str, Any]) -> tuple[float, float, float, float]:
+    """``(allocator s, rest s, rest us per step, wall / allocator)`` of a run's summary:
+    its allocator calls (``allocator_time_s``), everything else in its wall time (also
+    per control step: a figure that does not move with the allocator's speed), and the
+    ratio of the wall time to the allocator calls (NaN when none were recorded)."""
     wall = float(summary["wall_time_s"])
     allocator = float(summary.get("allocator_time_s", float("nan")))
     ratio = wall / allocator if allocator > 0 else float("nan")
-    return allocator, wall - allocator, ratio
+    steps = summary.get("n_steps")
+    per_step = 1e6 * (wall - allocator) / steps if steps else float("nan")
+    return allocator, wall - allocator, per_step, ratio
 
 
 def print_valve(report: dict[str, Any]) -> None:
@@ -222,7 +225,7 @@ def print_valve(report: dict[str, Any]) -> None:
                                   for end in ("weights_min", "weights_max"))]
                             for i, w in enumerate(WEIGHT_NAMES)]))
     print("\nrun (wall time = allocator calls + rest: model, controller, plant, recording)")
-    print(format_table(["allocator", "wall s", "alloc s", "rest s", "wall/alloc",
+    print(format_table(["allocator", "wall s", "alloc s", "rest s", "rest us/step", "wall/alloc",
                         "alloc med us", "search med us", "sum tau_j^2 dt", "closure",
                         *STATUS_HEADERS],
                        [[name, s["wall_time_s"], *time_split(s), 1e6 * s["alloc_time_median_s"],
@@ -242,7 +245,8 @@ def print_valve(report: dict[str, Any]) -> None:
         print("\nsweep, every scenario and seed")
         print(format_table(["allocator", "scenario", "seed", "max err deg", "final err deg",
                             "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "wall s",
-                            "alloc s", "rest s", "wall/alloc", *STATUS_HEADERS],
+                            "alloc s", "rest s", "rest us/step", "wall/alloc",
+                            *STATUS_HEADERS],
                            [[name, run["scenario"], run["seed"],
                              run["summary"]["max_valve_error_deg"],
                              run["summary"]["final_valve_error_deg"],
