@@ -89,7 +89,7 @@ def study_task(task: StudyTask) -> dict[str, Any]:
         ``weights_ratio`` and ``weights_vary`` (some weight changed during the run);
         ``task_wall_s``.
     """
-    from models import DivergenceError, simulate
+    from models import ConfigurationError, DivergenceError, simulate
 
     start, cpu = perf_counter(), process_time()
     record: dict[str, Any] = {"diverged": False, "divergence": None, "summary": None,
@@ -99,8 +99,12 @@ def study_task(task: StudyTask) -> dict[str, Any]:
     try:
         result = simulate(task.allocator, duration=task.duration, seed=task.seed,
                           params=task.params, overrides=task.overrides)
-    except DivergenceError as exc:
-        record.update(diverged=True, divergence=str(exc).splitlines()[0])
+    except (DivergenceError, ConfigurationError) as exc:
+        # The plant left the workspace or the limits (DivergenceError), or the
+        # controller's kinematics refused what it measured (an arm singular or out of
+        # reach in the nominal model): the closed loop failed either way.
+        record.update(diverged=True, divergence=f"{type(exc).__name__}: "
+                                                f"{str(exc).splitlines()[0]}")
     else:
         record["summary"] = dict(result.summary)
         weights = result.weights
@@ -156,6 +160,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", default=None, metavar="DIR",
                         help="write the figures (each claim's distribution per allocator, "
                              "the paper's value marked) to this directory")
+    parser.add_argument("--reanalyse", default=None, metavar="JSON",
+                        help="no runs: recompute the tables, sensitivities and figures from "
+                             "the --json of an earlier study")
     add_sweep_arguments(parser)
 
 
@@ -267,14 +274,6 @@ def run_study(names: Sequence[str], scenarios: Sequence[str], *, runs: int, seed
     results = run_tasks(study_task, tasks, workers=workers, scheduler=scheduler,
                         description="study runs", progress=progress)
     ran = perf_counter()
-    runs_by_name: dict[str, list[dict[str, Any]]] = {name: [] for name in names}
-    for task, result in zip(tasks, results, strict=True):
-        runs_by_name[task.allocator].append(result)
-    settings = {**study_settings(), "w_fixed": list(base["paper.w_fixed"])}
-    claims = make_claims(settings)
-    scenario_of = [d.scenario for d in draws]
-    rows = evaluate(claims, names, runs_by_name, scenario_of)
-    columns = features(draws)
     report: dict[str, Any] = {
         "study": {"runs": runs, "seed": seed, "allocators": list(names),
                   "scenarios": list(scenarios), "duration_s": float(duration),
@@ -282,7 +281,7 @@ def run_study(names: Sequence[str], scenarios: Sequence[str], *, runs: int, seed
                   "ranges_file": checked.source, "parameters": len(checked.ranges),
                   "numbers_per_draw": checked.elements(), "params": params,
                   "overrides": [list(item) for item in overrides],
-                  "claims_settings": settings["claims"], "paper": settings["paper"]},
+                  "w_fixed": list(base["paper.w_fixed"])},
         "ranges": {key: r.to_dict() for key, r in checked.ranges.items()},
         "held": dict(checked.held),
         "redraws": redraw_summary(draws),
@@ -292,13 +291,68 @@ def run_study(names: Sequence[str], scenarios: Sequence[str], *, runs: int, seed
             "scenario": draws[task.draw].scenario, "plant_seed": task.seed,
             "values": draws[task.draw].values, **result}
             for task, result in zip(tasks, results, strict=True)},
-        "claims": {f"{row['key']} | {row['allocator']}": row for row in rows},
-        "sensitivity": sensitivities(rows, columns),
-        "scenario_counts": dict(Counter(scenario_of)),
     }
+    analyse(report)
     report["pool"] = pool_figures(results, ran - drawn, workers, scheduler, load)
     report["timing"] = {"draws_s": drawn - start, "runs_s": ran - drawn,
                         "total_s": perf_counter() - start}
+    if plots is not None:
+        from .study_plots import study_figures
+
+        report["plots"] = study_figures(report, plots)
+    return report
+
+
+def analyse(report: dict[str, Any]) -> dict[str, Any]:
+    """The claims, sensitivities and scenario counts of a report's ``draws`` and ``runs``
+    (in place; also what ``--reanalyse`` recomputes from a study's JSON)."""
+    study = report["study"]
+    names = list(study["allocators"])
+    draws = [report["draws"][key] for key in sorted(report["draws"])]
+    runs_by_name: dict[str, list[dict[str, Any]]] = {name: [None] * len(draws)
+                                                     for name in names}
+    for run in report["runs"].values():
+        runs_by_name[run["allocator"]][run["draw"]] = run
+    missing = [f"{name} {i}" for name, runs in runs_by_name.items()
+               for i, run in enumerate(runs) if run is None]
+    if missing:
+        raise ValueError(f"--reanalyse: runs missing for {', '.join(missing[:3])}")
+    settings = study_settings()
+    study["claims_settings"], study["paper"] = settings["claims"], settings["paper"]
+    claims = make_claims({**settings, "w_fixed": study["w_fixed"]})
+    scenario_of = [d["scenario"] for d in draws]
+    rows = evaluate(claims, names, runs_by_name, scenario_of)
+    report["claims"] = {f"{row['key']} | {row['allocator']}": row for row in rows}
+    report["sensitivity"] = sensitivities(rows, features(draws))
+    report["scenario_counts"] = dict(Counter(scenario_of))
+    return report
+
+
+def reanalyse(path: str, plots: str | None = None) -> dict[str, Any]:
+    """A study's report recomputed from its JSON (``--json`` of an earlier run): the
+    claims and sensitivities by today's definitions and ``data/study.toml``."""
+    import json
+
+    try:
+        with open(path) as stream:
+            saved = json.load(stream)
+        report = {key: saved[key] for key in ("study", "ranges", "held", "redraws", "draws",
+                                              "runs")}
+        report["study"].setdefault("w_fixed", None)
+        if report["study"]["w_fixed"] is None:
+            from models import load_params
+
+            report["study"]["w_fixed"] = list(load_params(report["study"]["params"])
+                                              ["paper.w_fixed"])
+        for key in ("pool", "timing"):
+            if key in saved:
+                report[key] = saved[key]
+    except OSError as exc:
+        raise ValueError(f"--reanalyse: cannot read {path}: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"--reanalyse: {path} is not the JSON of a study ({exc!r})") from None
+    report["reanalysed"] = path
+    analyse(report)
     if plots is not None:
         from .study_plots import study_figures
 
@@ -446,14 +500,24 @@ def print_study(report: Mapping[str, Any]) -> None:
     print(sensitivity_table(report, top))
     print("\nshare of draws where the claim holds, by scenario")
     print(scenario_table(report))
-    timing = report["timing"]
-    print(f"\nwall time {timing['total_s']:.1f} s: drawing {timing['draws_s']:.1f} s, "
-          f"runs {timing['runs_s']:.1f} s")
-    print_pool(report["pool"])
+    if "reanalysed" in report:
+        print(f"\nreanalysed from {report['reanalysed']} (no runs)")
+    if "timing" in report:
+        timing = report["timing"]
+        print(f"\nwall time {timing['total_s']:.1f} s: drawing {timing['draws_s']:.1f} s, "
+              f"runs {timing['runs_s']:.1f} s")
+    if "pool" in report:
+        print_pool(report["pool"])
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """``uvms-bench study``: print the tables, return the JSON-able results."""
+    if args.reanalyse is not None:
+        report = reanalyse(args.reanalyse, args.plots)
+        print_study(report)
+        for path in report.get("plots", []):
+            print(f"wrote {path}")
+        return report
     names = study_allocators(args.allocators)
     scenarios = scenario_names(args.scenarios, study_settings()["study"]["scenarios"])
     report = run_study(names, scenarios, runs=args.runs, seed=args.seed, ranges=args.ranges,

@@ -13,9 +13,10 @@ one ``ValueError`` line naming ``--ranges``, before anything runs.
 :func:`draw_robot` makes draw ``index`` of a study seeded ``seed`` from its own
 ``numpy.random.SeedSequence([seed, index])``: the same draw whatever the number of
 runs, the order or the worker. A draw whose nominal path leaves an arm's workspace or
-comes within the singularity margin (``models.desired_trajectory`` refuses it), or
-whose real (plant) arms cannot reach the start pose, is redrawn from the same stream
-and counted.
+comes within the singularity margin (``models.desired_trajectory`` refuses it), whose
+real (plant) arms cannot reach the start pose, or whose start seen through the
+encoders is a configuration the controller's model refuses, is redrawn from the same
+stream and counted.
 """
 
 from __future__ import annotations
@@ -150,6 +151,7 @@ def load_ranges(path: str | None, base, scenarios: Mapping[str, Mapping[str, Any
     from models import ParameterError, load_params
 
     shipped = load_params()
+    known = set(base)  # (a Params raises ParameterError, not KeyError, on a missing key)
     source, tree = _read(path)
     for section in tree:
         if section not in RANGE_SECTIONS + SHIPPED_SECTIONS:
@@ -160,8 +162,8 @@ def load_ranges(path: str | None, base, scenarios: Mapping[str, Mapping[str, Any
         raise _error(source, "no [ranges.\"KEY\"] entries")
     ranges: dict[str, Range] = {}
     for key, entry in table.items():
-        if key not in base:
-            close = difflib.get_close_matches(key, list(base), n=1)
+        if key not in known:
+            close = difflib.get_close_matches(key, sorted(known), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise _error(source, f"unknown parameter {key!r}{hint}")
         nominal = base[key]
@@ -194,7 +196,7 @@ def load_ranges(path: str | None, base, scenarios: Mapping[str, Mapping[str, Any
     if not isinstance(held, dict):
         raise _error(source, "[held] must map parameters to reasons")
     for key, reason in held.items():
-        if key not in base:
+        if key not in known:
             raise _error(source, f"[held]: unknown parameter {key!r}")
         if key in ranges:
             raise _error(source, f"{key} is both ranged and held")
@@ -305,7 +307,14 @@ def draw_robot(index: int, seed: int, ranges: Ranges, base, scenarios: Sequence[
     ValueError
         ``--ranges`` when ``max_redraws`` draws in a row were rejected.
     """
-    from models import ConfigurationError, DivergenceError, Plant, UvmsModel, desired_trajectory
+    from models import (
+        ConfigurationError,
+        DivergenceError,
+        Plant,
+        UvmsModel,
+        compute_kinematics,
+        desired_trajectory,
+    )
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     nominals = {name: base.with_overrides(scenario_map[name]) for name in scenarios}
@@ -325,6 +334,9 @@ def draw_robot(index: int, seed: int, ranges: Ranges, base, scenarios: Sequence[
             plant = Plant(model, np.random.default_rng(plant_seed))
             plant.reset(path.q[0])
             plant.update(0.0)
+            # What the controller sees at the start (the encoders through the nominal
+            # geometry) must be a configuration its model can handle too.
+            compute_kinematics(model, model.create_data(), plant.measure()[0], 0.0)
         except (ConfigurationError, DivergenceError) as exc:
             rejected.append(f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
             if len(rejected) >= max_redraws:
@@ -339,19 +351,20 @@ def draw_robot(index: int, seed: int, ranges: Ranges, base, scenarios: Sequence[
                     realised)
 
 
-def features(draws: Sequence[Draw]) -> dict[str, np.ndarray]:
+def features(draws: Sequence[Draw | Mapping[str, Any]]) -> dict[str, np.ndarray]:
     """Every drawn number as a column over the draws (``key`` or ``key[i]``), the plant's
     realised errors too (``plant.thruster_gain[i]``, ``plant.link_length_error[i]``);
-    columns that do not vary are left out."""
+    columns that do not vary are left out. ``draws``: :class:`Draw` or their ``to_dict``."""
     columns: dict[str, list[float]] = {}
     for d in draws:
-        for key, value in d.values.items():
+        record = d.to_dict() if isinstance(d, Draw) else d
+        for key, value in record["values"].items():
             if isinstance(value, list):
                 for i, v in enumerate(value):
                     columns.setdefault(f"{key}[{i}]", []).append(v)
             else:
                 columns.setdefault(key, []).append(value)
-        for name, values in d.realised.items():
+        for name, values in record["realised"].items():
             for i, v in enumerate(values):
                 columns.setdefault(f"plant.{name}[{i}]", []).append(v)
     out = {name: np.asarray(values, dtype=float) for name, values in columns.items()}

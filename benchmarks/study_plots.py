@@ -12,7 +12,7 @@ import numpy as np
 
 FIGURES = (
     ("study_table9_joint_torque.png", "Table 9: maximum joint torque, change against fixed (%)",
-     [f"table9.{j}" for j in ("W1", "W2", "W3", "C1", "C2", "C3")] + ["table9.all"]),
+     [f"table9.{j}" for j in ("W1", "W2", "W3", "C1", "C2", "C3")] + ["table9.all", "table9.all6"]),
     ("study_table10_vehicle.png", "Table 10: vehicle's maximum effort, change against fixed",
      ["table10.Fx", "table10.Fy", "table10.Mz"]),
     ("study_table7_8_valve_error.png", "Tables 7-8: valve-angle error, change against fixed (%)",

@@ -129,6 +129,14 @@ def make_claims(settings: Mapping[str, Any]) -> list[Claim]:
     claims.append(Claim("table9.all", "Table 9", f"max torque lower on every joint "
                         f"({reported[0]}..{reported[-1]}; worst joint)", "all lower", "paired",
                         "change %", all_lower, None))
+    if len(reported) < len(JOINTS):
+        def all_six(a, f):
+            changes = [change_pct(_max_tau(j)(a), _max_tau(j)(f)) for j in JOINTS]
+            return max(changes), float("nan"), all(_max_tau(j)(a) < _max_tau(j)(f)
+                                                   for j in JOINTS)
+
+        claims.append(Claim("table9.all6", "Table 9", "... and on all six (C3 too; worst joint)",
+                            "-", "paired", "change %", all_six, None, sensitivity=False))
     units = {"Fx": "N", "Fy": "N", "Mz": "N m"}
     for name in VEHICLE:
         figure = paper["vehicle_change"][name]
