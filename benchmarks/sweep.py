@@ -13,6 +13,7 @@ import contextvars
 import math
 import multiprocessing
 import os
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
@@ -128,17 +129,39 @@ def _connect(scheduler: str, timeout: float):
     except ImportError:
         raise ValueError("--scheduler needs dask.distributed: "
                          "pip install 'uvms-allocation[dask]'") from None
-    # Parse and resolve the address before making a Client: a Client whose start fails on
-    # a bad address hangs 20 s in its __del__ and prints a traceback at exit.
+    # Parse and resolve the address before making a Client (an unknown scheme or host
+    # fails here at once); dask warns before it raises on a removed scheme (ucx).
     try:
-        resolve_address(scheduler)
-    except (ValueError, OSError) as exc:
-        raise ValueError(f"--scheduler: bad address {scheduler!r}: {exc}") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            resolve_address(scheduler)
+    except Exception as exc:
+        raise ValueError(f"--scheduler: bad address {scheduler!r}: {_first_line(exc)}") from None
+    client = Client.__new__(Client)
     try:
-        return Client(scheduler, timeout=f"{timeout}s", set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise ValueError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} "
-                         f"within {timeout:g} s (--connect-timeout): {exc}") from None
+        client.__init__(scheduler, timeout=f"{timeout}s", set_as_default=False)
+    except Exception as exc:
+        _abandon(client)
+        if isinstance(exc, OSError | TimeoutError):
+            raise ValueError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} "
+                             f"within {timeout:g} s (--connect-timeout): {exc}") from None
+        raise ValueError(f"--scheduler: cannot connect to {scheduler}: "
+                         f"{_first_line(exc)}") from None
+    return client
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def _abandon(client) -> None:
+    """Stop a Client whose start failed, without its ``close``: that waits twice the
+    connect timeout for a scheduler that never answered and, run by ``__del__``, prints
+    a traceback at exit (distributed 2026.11)."""
+    with contextlib.suppress(Exception):
+        client.status = "closed"
+        client._loop_runner.stop()
 
 
 def _run_dask(function: Callable[[Any], Any], tasks: Sequence[Any], client,

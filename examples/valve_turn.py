@@ -9,9 +9,9 @@ given as the first argument).
 Run:  python examples/valve_turn.py [--quick] [figure.png]     (--quick: a 5 deg turn)
 """
 
+# [readme:simulate]
 import sys
 
-# [readme:simulate]
 import matplotlib.pyplot as plt
 
 import models

@@ -3,10 +3,11 @@
 Every case must print one line on stderr that names the option (or lists the
 commands), nothing on stdout, no traceback, exit with code 2, and do so within a
 second: the wall time, or when the machine is busy with other work the child's own
-CPU time (user + sys; it overstates when OpenBLAS threads spin, the wall time
-overstates under load, so either under 1 s passes), best of up to three runs; every
-run must end within a few seconds (no hang: a bad ``--scheduler`` used to hang 20 s in
-``Client.__del__``). The figures are printed (``pytest -s``).
+CPU time (user + sys, which the load does not inflate; either under 1 s passes), best
+of up to three runs. The children run with one BLAS thread: OpenBLAS's idle pool spins
+and adds up to 0.4 s of CPU time, not of wall time. Every run must end within a few
+seconds (no hang: a bad ``--scheduler`` used to hang 20 s in ``Client.__del__``). The
+figures are printed (``pytest -s``).
 """
 
 from __future__ import annotations
@@ -22,13 +23,15 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks.cli import SUBCOMMANDS
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = shutil.which("uvms-bench", path=str(Path(sys.executable).parent))
 COMMAND = [SCRIPT] if SCRIPT else [sys.executable, "-m", "benchmarks"]
 LIMIT_S = 1.0       # "within a second"
 WALL_LIMIT_S = 4.0  # no hang, with slack for a loaded 2-core machine
 ATTEMPTS = 3
-COMMANDS = "paper, snapshots, valve, solvers, taguchi"
+COMMANDS = ", ".join(SUBCOMMANDS)  # importing the CLI module imports no subcommand
 FAST = ["--duration", "2", "--set", "trajectory.speed_deg_per_s=90", "--no-progress"]
 
 
@@ -38,7 +41,8 @@ def run_cli(*argv: str, timeout: float = 60.0) -> tuple[subprocess.CompletedProc
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run([*COMMAND, *argv], capture_output=True, text=True, timeout=timeout,
-                          cwd=ROOT, env={**os.environ, "PYTHONWARNINGS": "default"})
+                          cwd=ROOT, env={**os.environ, "PYTHONWARNINGS": "default",
+                                         "OPENBLAS_NUM_THREADS": "1"})
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -68,15 +72,15 @@ def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> Non
     assert min(wall, cpu) < limit, figures
 
 
+# Timed in a subprocess: the issue's cases and one case of every path an error takes
+# (unknown command, argparse's own check, an option type, a check in run, the outputs).
 @pytest.mark.parametrize(("argv", "message"), [
     (["bogus"], f"uvms-bench: error: unknown command 'bogus'; commands: {COMMANDS}"),
-    (["valve", "bogus"], "unrecognized arguments: bogus"),
     (["--plots", "out", "valve"], "the command goes first: uvms-bench valve"),
     (["valve", "--no-such-option"], "unrecognized arguments: --no-such-option"),
     (["snapshots", "--skip", "nosuch"], "--skip: unknown allocator(s) nosuch; available: all"),
     (["snapshots", "--allocators", "qp,nope"], "--allocators: unknown allocator(s) nope"),
     (["--snapshot-allocators", "nope"], "--snapshot-allocators: unknown allocator(s) nope"),
-    (["valve", "--allocators", ","], "--allocators: no allocator left to run"),
     (["solvers", "--problems", "hexarotor", "--allocators", "fixed"],
      "--allocators: fixed (wpi with the UVMS's W_fixed) applies only to --problems uvms"),
     (["solvers", "--problems", "mars"], "--problems: unknown problem set 'mars'"),
@@ -87,18 +91,10 @@ def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> Non
     (["valve", "--set", "plant.curent.enabled=false"],
      "--set: unknown key 'plant.curent.enabled' in the overrides (did you mean "
      "'plant.current.enabled'?)"),
-    (["valve", "--set", "plant.current.enabled=1"], "--set: "),
-    (["valve", "--set", "novalue"], "argument --set: expected KEY=VALUE"),
-    (["valve", "--set", "plant.current.enabled=yes"], "argument --set: plant.current.enabled"),
     (["valve", "--params", "/nonexistent/uvms.toml"], "--params: /nonexistent/uvms.toml"),
     (["valve", "--duration", "5"], "--duration 5 s is shorter than the valve turn"),
-    (["valve", "--duration", "-1"], "argument --duration"),
-    (["valve", "--search-period", "nan"], "argument --search-period"),
     (["valve", "--workers", "0"], "argument --workers"),
-    (["valve", "--seeds", "0,x"], "argument --seeds"),
     (["snapshots", "--scenarios", "moon"], "--scenarios: unknown scenario(s) moon"),
-    (["snapshots", "--count", "-3"], "argument --count"),
-    (["solvers", "--repeat", "0"], "argument --repeat"),
     (["solvers", "--seed", "-1"], "--seed must be >= 0"),
     (["taguchi", "--count", "x"], "argument --count"),
     (["valve", "--json", "/nonexistent-dir/out.json"], "--json: output directory"),
@@ -107,6 +103,31 @@ def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> Non
 ])
 def test_bad_input_is_one_line_exit_2_at_once(argv, message):
     assert_at_once(argv, message)
+
+
+# The same paths again, in this process (cheap): more options of each kind.
+@pytest.mark.parametrize(("argv", "message"), [
+    (["valve", "bogus"], "unrecognized arguments: bogus"),
+    (["valve", "--allocators", ","], "--allocators: no allocator left to run"),
+    (["valve", "--set", "plant.current.enabled=1"], "--set: "),
+    (["valve", "--set", "novalue"], "argument --set: expected KEY=VALUE"),
+    (["valve", "--set", "plant.current.enabled=yes"], "argument --set: plant.current.enabled"),
+    (["valve", "--duration", "-1"], "argument --duration"),
+    (["valve", "--search-period", "nan"], "argument --search-period"),
+    (["valve", "--seeds", "0,x"], "argument --seeds"),
+    (["snapshots", "--count", "-3"], "argument --count"),
+    (["snapshots", "--budget-ms", "0"], "argument --budget-ms"),
+    (["solvers", "--repeat", "0"], "argument --repeat"),
+    (["paper", "--connect-timeout", "inf"], "argument --connect-timeout"),
+    (["paper", "--seed", "-2"], "--seed must be >= 0"),
+])
+def test_more_bad_input_names_the_option(capsys, argv, message):
+    from benchmarks.cli import main
+
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1, err
+    assert message in err and "Traceback" not in err, err
 
 
 def test_version_and_help_are_immediate():
@@ -129,12 +150,17 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-def test_unknown_scheduler_host_fails_at_once():
+@pytest.mark.parametrize(("address", "message"), [
+    ("tcp://no-such-host.invalid:8786", "--scheduler: bad address 'tcp://no-such-host.invalid:"),
+    # A Client whose start fails used to print a Client.__del__ traceback after the line.
+    ("tls://127.0.0.1:9", "--scheduler: cannot connect to tls://127.0.0.1:9: TypeError: TLS "),
+    ("inproc://nowhere/1/1", "--scheduler: cannot connect to inproc://nowhere/1/1: ValueError"),
+])
+def test_unusable_scheduler_fails_at_once(address, message):
     pytest.importorskip("dask.distributed")
     # Resolved before a Client is made; dask's own import (0.4 s) comes on top.
-    assert_at_once(["valve", *FAST, "--allocators", "fixed", "--scheduler",
-                    "tcp://no-such-host.invalid:8786"],
-                   "--scheduler: bad address 'tcp://no-such-host.invalid:8786'", LIMIT_S + 0.5)
+    assert_at_once(["valve", *FAST, "--allocators", "fixed", "--scheduler", address,
+                    "--connect-timeout", "5"], message, LIMIT_S + 0.5)
 
 
 def test_silent_scheduler_waits_the_connect_timeout_only():
