@@ -623,3 +623,34 @@ def test_compiled_minimum_norm_path_matches_the_reference():
     expected_error = _message(lambda: reference_minimum_norm_path(model, start, 1.0, 10))
     assert expected_error[0] is WorkspaceError and "qV = 45.000 deg" in expected_error[1]
     assert _message(lambda: minimum_norm_path(model, start, 1.0, 10)) == expected_error
+
+
+# -- the benchmarks' time split and sweep speed-up (arithmetic only, no timing) ------------
+
+def test_valve_time_split_and_share_target():
+    from benchmarks.valve_bench import ALLOCATOR_SHARE_TARGETS, time_split
+
+    summary = {"wall_time_s": 3.0, "allocator_time_s": 1.2, "n_steps": 60001}
+    allocator, rest, per_step, ratio = time_split(summary)
+    assert (allocator, ratio) == (1.2, 2.5)
+    assert rest == pytest.approx(1.8)
+    assert per_step == pytest.approx(1.8e6 / 60001)
+    assert math.isnan(time_split({"wall_time_s": 3.0})[3])  # no allocator time recorded
+    assert ALLOCATOR_SHARE_TARGETS["qp"] == 2.0
+
+
+def test_pool_speedup_is_cpu_over_wall_split_into_busy_and_cpu_share():
+    from benchmarks.valve_bench import pool_figures
+
+    results = [{"task_wall_s": 2.0, "task_cpu_s": 1.5}] * 4
+    pool = pool_figures(results, sweep_wall=5.0, workers=2, scheduler=None, load_before=1.0)
+    assert pool["speedup"] == pytest.approx(6.0 / 5.0)
+    assert pool["per_worker"] == pytest.approx(0.6)
+    assert pool["busy"] == pytest.approx(8.0 / 10.0)
+    assert pool["cpu_share"] == pytest.approx(0.75)
+    assert pool["per_worker"] == pytest.approx(pool["busy"] * pool["cpu_share"])
+    assert pool["met"] is False
+    # More workers than tasks count as the tasks; a Dask cluster has no N here.
+    assert pool_figures(results, 1.0, 8, None)["workers"] == 4
+    on_dask = pool_figures(results, 1.0, None, "tcp://127.0.0.1:8786")
+    assert on_dask["workers"] is None and on_dask["per_worker"] is None and on_dask["met"] is None
