@@ -10,15 +10,16 @@ is a few hundred scalar operations, which numpy and plain floats spend ~100 us o
 Data layout (pinocchio style, constants apart from per-step buffers):
 
 * model constants: one float64 array per :class:`~models.model.UvmsModel` (``C_*``
-  offsets), built once by :func:`model_constants`;
+  offsets), its ``kernel_constants``, built once with the model;
 * per-step buffers: one flat float64 array per :class:`~models.model.UvmsData` (``D_*``
   offsets: ``q_all``, ``Gamma``, ``Lambda``, ``K``, ``M_u``, ``D_u``), whose views are the
   data's public attributes; the plant's state in another (``S_*`` offsets), its
   parameters in a third (``P_*``, thrusters ``T_*``).
 
 Kernels never raise: a configuration the kinematics refuses returns a negative code
-(``WORKSPACE``, ``SINGULAR``, ``NON_FINITE``, ``BAD_SHAPE``) and the Python caller raises
-the error the reference raises, with its message (the reference is run to write it).
+(``WORKSPACE``, ``SINGULAR``, ``NON_FINITE``, ``BAD_SHAPE``; the plant's step also
+``STEP_BAD_SHAPE``, ``STEP_SOLVE_FALLBACK``) and the Python caller raises the error the
+reference raises, with its message (the reference is run to write it).
 
 Signatures are explicit (:data:`SIGNATURES`): :func:`load` compiles every kernel (or
 loads it from numba's disk cache, ``cache=True``) when the first model is made, never in
@@ -663,8 +664,9 @@ def load() -> None:
     then forbid further compilation. Idempotent; :class:`models.model.UvmsModel` calls it
     on construction, so that no run compiles in its loop.
 
-    Costs about 0.25 s per process from the cache (the first process after an install
-    compiles, about 10 s); forked workers inherit the loaded kernels.
+    Costs 0.03 s per process from the cache once numba is initialised (0.18 s in a
+    process where nothing has used numba yet); the first process after an install or a
+    change of this file compiles, about 10 s. Forked workers inherit loaded kernels.
     """
     global _loaded
     if _loaded:
