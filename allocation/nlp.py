@@ -67,8 +67,8 @@ class NlpAllocator(Allocator):
         Let CasADi print (its WARNING lines, e.g. "NLP is overconstrained" when dead
         actuators and equality rows outnumber the variables). By default what it
         prints during a solve is kept in ``info["casadi_output"]`` instead (the
-        process's ``sys.stdout`` is swapped during the solve: other threads' prints
-        meanwhile land there too).
+        process's ``sys.stdout`` and ``sys.stderr`` are swapped during the solve: other
+        threads' prints meanwhile land there too).
     **ipopt_options
         IPOPT options overriding ``[ipopt]`` of ``data/defaults.toml``.
 
@@ -250,8 +250,9 @@ class NlpAllocator(Allocator):
             result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             printed = ""
         else:
-            # CasADi prints its warnings through Python's sys.stdout.
-            with contextlib.redirect_stdout(io.StringIO()) as output:
+            # CasADi prints its messages through Python's sys.stdout and sys.stderr.
+            output = io.StringIO()
+            with contextlib.redirect_stdout(output), contextlib.redirect_stderr(output):
                 result = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             printed = output.getvalue().strip()
         stats = solver.stats()

@@ -423,18 +423,13 @@ def _describe(leaks: list) -> str:
 
 
 class ThirdPartyOutputError(AssertionError):
-    """Output that no code of ours wrote (the xfail cases expect exactly this failure)."""
+    """Output that no code of ours wrote."""
 
 
 def _assert_quiet(code, descriptors: str, leaks: list) -> None:
-    assert code == 0, _describe(leaks)  # a crash is a plain failure, never an xfail
+    assert code == 0, _describe(leaks)  # a crash, not a leak
     if leaks or descriptors:
         raise ThirdPartyOutputError(f"{_describe(leaks)}\ndescriptors: {descriptors[:2000]!r}")
-
-
-def _leaks(reason: str):
-    """Known third-party output, in files of another owner: to be fixed there."""
-    return pytest.mark.xfail(strict=True, raises=ThirdPartyOutputError, reason=reason)
 
 
 QUIET_RUNS = {
@@ -445,15 +440,8 @@ QUIET_RUNS = {
     "solvers_families": ["solvers", "--problems", "families", "--allocators", "all",
                          "--count", "50", "--repeat", "1"],
 }
-CASADI_STDERR = ("allocation/nlp.py (NlpAllocator._run's solver(...) call): CasADi writes "
-                 "WARNING(\"NLP is overconstrained ...\") lines through Python's sys.stderr, "
-                 "which the redirect of sys.stdout there does not catch")
 
-
-@pytest.mark.parametrize("run", [
-    "paper", "solvers_all",
-    pytest.param("solvers_families", marks=_leaks(CASADI_STDERR)),
-])
+@pytest.mark.parametrize("run", ["paper", "solvers_all", "solvers_families"])
 def test_cli_prints_no_third_party_output(tmp_path, run):
     _assert_quiet(*_recorded(tmp_path, "cli", *QUIET_RUNS[run]))
 
@@ -495,20 +483,7 @@ check_allocator(lambda: make_allocator("qp"), count=26, repeat_rtol=1e-9)
 }
 
 
-@pytest.mark.parametrize("case", [
-    "registered_on_uvms",
-    pytest.param("highs_made_directly", marks=_leaks(
-        "allocation/qp/qpsolvers_backend.py: QpsolversAllocator('highs')._solve_from's "
-        "qpsolvers.solve_problem call prints HiGHS's banner from C on the process's first "
-        "HiGHS solve; only warm_up (make_allocator) hides it")),
-    pytest.param("ipopt_fixed_bounds", marks=_leaks(CASADI_STDERR)),
-    pytest.param("ipopt_huge_warm_start", marks=_leaks(
-        "allocation/nlp.py: the same call writes CasADi's WARNING(\"least_cost:nlp_f failed: "
-        "Inf detected ...\") and WARNING(\"Failed to calculate multipliers\") to sys.stderr")),
-    pytest.param("conformance_on_qp", marks=_leaks(
-        "allocation/testing/conformance.py: _least_squares_qp's qpsolvers.solve_problem("
-        "solver='clarabel') on dense P and A warns SparseConversionWarning (twice)")),
-])
+@pytest.mark.parametrize("case", list(QUIET_LIBRARY))
 def test_library_prints_no_third_party_output(tmp_path, case):
     if "ipopt" in case and "nlp:ipopt" not in available_allocators():
         pytest.skip("IPOPT not available")

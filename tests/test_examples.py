@@ -138,23 +138,17 @@ CHECKS = {
     "uvms_problem": _check_uvms_problem,
     "check_allocator": _check_check_allocator,
 }
-CONFORMANCE_WARNING = (
-    "allocation/testing/conformance.py: _least_squares_qp's qpsolvers.solve_problem("
-    "solver='clarabel') on dense P and A warns SparseConversionWarning on stderr")
 
 
 class ThirdPartyOutputError(AssertionError):
-    """An example's stderr was not empty (the xfail case expects exactly this)."""
+    """An example's stderr was not empty."""
 
 
 def test_every_example_is_checked():
     assert {path.stem for path in EXAMPLES.glob("*.py")} == set(CHECKS)
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, raises=ThirdPartyOutputError,
-                                               reason=CONFORMANCE_WARNING))
-    if name == "check_allocator" else name for name in CHECKS])
+@pytest.mark.parametrize("name", list(CHECKS))
 def test_example_runs(tmp_path, name):
     start = time.perf_counter()
     done = subprocess.run([sys.executable, str(EXAMPLES / f"{name}.py"), "--quick"],

@@ -16,6 +16,7 @@ bounded solves break a bound by more than 1e-3.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import warnings
@@ -42,6 +43,22 @@ def _short_of_bounds(problem: AllocationProblem, tau: np.ndarray,
         near = ((gap_lower > 0) & (gap_lower <= tol * np.maximum(1.0, np.abs(problem.lower)))
                 ) | ((gap_upper > 0) & (gap_upper <= tol * np.maximum(1.0, np.abs(problem.upper))))
     return bool(near.any())
+
+
+@contextlib.contextmanager
+def _stdout_closed():
+    """The process's standard output (file descriptor 1, which C libraries write to)
+    sent to the null device meanwhile."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def qpsolvers_backends() -> list[str]:
@@ -71,7 +88,13 @@ class QpsolversAllocator(Allocator):
         self.settings = solver_settings(backend) | settings
         self._sparse = backend not in qpsolvers.dense_solvers
         if settings:
-            self._probe(settings)
+            with _stdout_closed():
+                self._probe(settings)
+        elif backend == "highs":
+            # HiGHS prints its banner from C on its first use in the process, whatever
+            # `verbose` says: let that use be now, silenced, not the first allocation.
+            with _stdout_closed():
+                self._solve_from(AllocationProblem([[1.0]], [0.5], [1.0], [0.0], [1.0]), None)
 
     def _probe(self, settings: dict) -> None:
         """Refuse, now rather than at every allocation, settings the backend rejects."""
@@ -89,15 +112,8 @@ class QpsolversAllocator(Allocator):
         """As :meth:`Allocator.warm_up`, with the process's standard output closed
         meanwhile: HiGHS prints its banner from C on its first use, whatever ``verbose``
         says, and that first use is now."""
-        sys.stdout.flush()
-        saved = os.dup(1)
-        try:
-            with open(os.devnull, "w") as null:
-                os.dup2(null.fileno(), 1)
-                super().warm_up()
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
+        with _stdout_closed():
+            super().warm_up()
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         return solve_exact(problem, self._solve_from, warm_start)

@@ -44,6 +44,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 from scipy.optimize import lsq_linear
 
 from ..base import AllocatorTags
@@ -181,7 +182,9 @@ def _least_squares_qp(M, rest, low, high):
     m, k = M.shape
     P = np.zeros((k + m, k + m))
     P[k:, k:] = 2.0 * np.eye(m)
-    qp = qpsolvers.Problem(P=P, q=np.zeros(k + m), A=np.hstack([M, -np.eye(m)]), b=rest,
+    # Clarabel takes sparse matrices (qpsolvers warns when it converts dense ones).
+    qp = qpsolvers.Problem(P=sparse.csc_matrix(P), q=np.zeros(k + m),
+                           A=sparse.csc_matrix(np.hstack([M, -np.eye(m)])), b=rest,
                            lb=np.r_[low, np.full(m, -np.inf)], ub=np.r_[high, np.full(m, np.inf)])
     try:
         solution = qpsolvers.solve_problem(qp, solver="clarabel", tol_gap_abs=1e-14,

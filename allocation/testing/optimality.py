@@ -44,9 +44,11 @@ as zero and charged ``|a_i| max(1, max|x|)``.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 from scipy.optimize import lsq_linear
 
 from ..problem import AllocationProblem
@@ -299,11 +301,16 @@ def _backend_solution(S: Scaled, A_r, b_r, backend: str):
     if backend == "quadprog":  # no infinite box entries
         lower = np.where(np.isfinite(lower), lower, -1e20)
         upper = np.where(np.isfinite(upper), upper, 1e20)
-    qp = qpsolvers.Problem(P=np.diag(2.0 * cost), q=np.zeros(n),
-                           A=A_r if A_r.shape[0] else None, b=b_r if A_r.shape[0] else None,
+    P, A = np.diag(2.0 * cost), A_r if A_r.shape[0] else None
+    if backend == "clarabel":  # takes sparse matrices (qpsolvers warns when it converts)
+        P = sparse.csc_matrix(P)
+        A = None if A is None else sparse.csc_matrix(A)
+    qp = qpsolvers.Problem(P=P, q=np.zeros(n), A=A, b=b_r if A_r.shape[0] else None,
                            lb=lower, ub=upper)
     try:
-        solution = qpsolvers.solve_problem(qp, solver=backend, verbose=False, **options)
+        with warnings.catch_warnings():  # e.g. "AlmostSolved": the result is checked here
+            warnings.simplefilter("ignore")
+            solution = qpsolvers.solve_problem(qp, solver=backend, verbose=False, **options)
     except Exception:  # a reference that fails says nothing: no disproof
         return None
     if solution.x is None or not np.all(np.isfinite(solution.x)):
