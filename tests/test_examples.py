@@ -129,7 +129,24 @@ def _check_check_allocator(out: str, _: Path) -> None:
     assert out.startswith("Counter({'bounds_violated': ")
 
 
+def _check_policies_and_faults(out: str, _: Path) -> None:
+    lines = dict(line.split(":", 1) for line in out.splitlines())
+    achieved = {label.strip(): np.array(re.search(r"achieved \[([^\]]+)\]", text)[1].split(),
+                                        dtype=float) for label, text in lines.items()
+                if "achieved" in text}
+    assert all("infeasible" in lines[label] for label in
+               ("least residual", "     yaw first", "direction kept"))
+    demand = np.array([160.0, 20.0, 8.0])
+    assert abs(achieved["yaw first"][2] - 8.0) < abs(achieved["least residual"][2] - 8.0)
+    scale = float(re.search(r"scale ([\d.]+)", lines["direction kept"])[1])
+    np.testing.assert_allclose(achieved["direction kept"], scale * demand, atol=0.01)
+    assert "infeasible" in lines["step  0"] and "optimal" in lines["step 19"]  # slewing up
+    assert "infeasible" in lines["step 20"]  # the fault: the others slew to take over
+    assert "optimal, tau [  0. " in lines["step 39"]
+
+
 CHECKS = {
+    "policies_and_faults": _check_policies_and_faults,
     "controller_loop": _check_controller,
     "taguchi_loop": _check_taguchi,
     "own_matrix": _check_own_matrix,
