@@ -24,9 +24,11 @@ import numpy as np
 
 from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
+_FLOAT64 = np.dtype(np.float64)  # native float64 (an identity test: cheaper than ==)
+
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
-    if type(value) is np.ndarray and value.dtype == np.float64:
+    if type(value) is np.ndarray and value.dtype is _FLOAT64:
         array = value.copy()  # the per-step case: no conversion to check
     else:
         if np.iscomplexobj(value):
@@ -247,29 +249,31 @@ class AllocationProblem:
             raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
         _check_finite(A, b)
         self._set(actuators, A, b, lower, upper)
-        policy, weights = _validated_policy(demand_policy, demand_weights, m)
-        object.__setattr__(self, "demand_policy", policy)
-        object.__setattr__(self, "demand_weights", weights)
+        if demand_policy is _DEFAULT_POLICY and demand_weights is None:
+            policy, weights = demand_policy, None  # the default: nothing to check
+        else:
+            policy, weights = _validated_policy(demand_policy, demand_weights, m)
+        _set_policy(self, policy)
+        _set_weights(self, weights)
 
     def _set(self, actuators: ActuatorSet, A: np.ndarray, b: np.ndarray, lower, upper) -> None:
-        setter = object.__setattr__
-        setter(self, "actuators", actuators)
-        setter(self, "A", A)
-        setter(self, "b", b)
+        _set_actuators(self, actuators)
+        _set_matrix(self, A)
+        _set_b(self, b)
         if lower is None and upper is None:
-            setter(self, "lower", actuators.lower)
-            setter(self, "upper", actuators.upper)
-            setter(self, "_bound_scale", actuators.bound_scale)
-            setter(self, "_has_bounds", actuators.has_bounds)
+            _set_lower(self, actuators.lower)
+            _set_upper(self, actuators.upper)
+            _set_bound_scale(self, actuators.bound_scale)
+            _set_has_bounds(self, actuators.has_bounds)
         else:
             lower, upper = _validated_bounds(actuators.lower if lower is None else lower,
                                              actuators.upper if upper is None else upper,
                                              actuators.n)
-            setter(self, "lower", lower)
-            setter(self, "upper", upper)
-            setter(self, "_bound_scale", None)
-            setter(self, "_has_bounds", None)
-        setter(self, "_demand_scale", None)
+            _set_lower(self, lower)
+            _set_upper(self, upper)
+            _set_bound_scale(self, None)
+            _set_has_bounds(self, None)
+        _set_demand_scale(self, None)
 
     def __setattr__(self, name, value):
         raise AttributeError(f"AllocationProblem is read-only (tried to set {name!r})")
@@ -385,14 +389,19 @@ class AllocationProblem:
             raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
         if A is not None or b is not None:
             _check_finite(new_A, new_b)
-        problem = object.__new__(AllocationProblem)
-        object.__setattr__(problem, "demand_policy", self.demand_policy)
-        object.__setattr__(problem, "demand_weights", self.demand_weights)
+        problem = _new(AllocationProblem)
+        _set_policy(problem, self.demand_policy)
+        _set_weights(problem, self.demand_weights)
         if lower is None and upper is None:
-            problem._set(self.actuators, new_A, new_b, None, None)
-            if self.lower is not self.actuators.lower or self.upper is not self.actuators.upper:
-                for name in ("lower", "upper", "_bound_scale", "_has_bounds"):
-                    object.__setattr__(problem, name, getattr(self, name))
+            # This problem's bounds, validated already, with what is known of them.
+            _set_actuators(problem, self.actuators)
+            _set_matrix(problem, new_A)
+            _set_b(problem, new_b)
+            _set_lower(problem, self.lower)
+            _set_upper(problem, self.upper)
+            _set_bound_scale(problem, self._bound_scale)
+            _set_has_bounds(problem, self._has_bounds)
+            _set_demand_scale(problem, None)
         else:
             problem._set(self.actuators, new_A, new_b,
                          self.lower if lower is None else lower,
@@ -412,8 +421,20 @@ class AllocationProblem:
         return f"AllocationProblem(m={self.m}, n={self.n})"
 
 
+# The slots of AllocationProblem set directly (its __setattr__ refuses, by design; this
+# is what object.__setattr__ does, without looking the slot up by name every time).
+_new = object.__new__
+_SLOTS = AllocationProblem.__dict__
+_set_matrix, _set_b, _set_actuators = _SLOTS["A"].__set__, _SLOTS["b"].__set__, \
+    _SLOTS["actuators"].__set__
+_set_lower, _set_upper = _SLOTS["lower"].__set__, _SLOTS["upper"].__set__
+_set_bound_scale, _set_has_bounds, _set_demand_scale = _SLOTS["_bound_scale"].__set__, \
+    _SLOTS["_has_bounds"].__set__, _SLOTS["_demand_scale"].__set__
+_set_policy, _set_weights = _SLOTS["demand_policy"].__set__, _SLOTS["demand_weights"].__set__
+
 #: What an unreachable demand gives up (see :class:`AllocationProblem`).
 DEMAND_POLICIES = ("least_residual", "direction")
+_DEFAULT_POLICY = DEMAND_POLICIES[0]
 
 
 def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
@@ -436,9 +457,9 @@ def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
 
 
 def _check_finite(A: np.ndarray, b: np.ndarray) -> None:
-    # NaN and inf propagate into a sum; a sum of finite entries that overflows only costs
-    # the detailed check.
-    if not math.isfinite(A.sum() + b.sum()):
+    # NaN and inf propagate into a sum of squares (one BLAS call each, cheaper than a
+    # reduction); finite entries whose squares overflow only cost the detailed check.
+    if not math.isfinite(np.vdot(A, A) + np.vdot(b, b)):
         for name, array in (("A", A), ("b", b)):
             if not np.isfinite(array).all():
                 raise ValueError(f"{name} must be finite (found NaN or inf)")

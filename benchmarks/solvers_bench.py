@@ -15,7 +15,11 @@ beside its allocator (before or after it in turn): DAQP's Python API called dire
 (the target of ``qp``) and the bare numpy closed form of the weighted pseudoinverse (the
 target of ``wpi``), with the paper's ``W_fixed`` (:func:`models.paper.w_fixed`) on the
 ``uvms`` set and the weights ``wpi`` uses by default on the problem otherwise. The DAQP
-baseline builds its arrays from the problem inside the timing, as any caller must.
+baseline builds its arrays from the problem inside the timing, as any caller must; a
+third baseline, ``daqp.solve`` on arrays prepared outside the timing (DAQP's own cost:
+the target of issue 10), runs beside ``qp`` as well, and its ratio is printed over all
+problems and apart over the reachable and the unreachable ones (``qp``'s INFEASIBLE:
+there it is DAQP's own infeasibility verdict).
 
 On the ``uvms`` set ``fixed`` and ``taguchi`` are the paper's set-up
 (:func:`benchmarks.options.make_named_allocator`); on the others every name is the registry's
@@ -42,8 +46,10 @@ from .report import STATUS_HEADERS, format_table, percentile, status_columns, st
 from .snapshots_bench import _native_stdout_silenced, is_exact
 
 DAQP_BASELINE = "daqp direct (baseline)"
+DAQP_PREPARED = "daqp.solve, arrays prepared (baseline)"
 NUMPY_BASELINE = "numpy closed form (baseline)"
-PAIRS = {"qp": DAQP_BASELINE, "wpi": NUMPY_BASELINE}  # allocator -> its baseline
+BASELINES = (DAQP_BASELINE, DAQP_PREPARED, NUMPY_BASELINE)
+PAIRS = {"qp": (DAQP_BASELINE, DAQP_PREPARED), "wpi": (NUMPY_BASELINE,)}  # allocator -> baselines
 UVMS = "uvms"
 
 
@@ -63,14 +69,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated names (default: every available one)")
 
 
-def _daqp_direct(problem, cost: np.ndarray) -> np.ndarray:
-    """What a user calling DAQP directly writes: build its arrays from the problem, solve."""
+def daqp_arrays(problem, cost: np.ndarray) -> tuple[np.ndarray, ...]:
+    """DAQP's arguments for ``problem`` (``H = 2 diag(cost)``, the bounds as simple bounds,
+    the demand as equality rows), fresh and writable (DAQP writes into them)."""
     n, m = problem.n, problem.m
     sense = np.zeros(n + m, dtype=np.int32)
     sense[n:] = 5
-    return daqp.solve(np.diag(2.0 * cost), np.zeros(n), np.array(problem.A),
-                      np.concatenate((problem.upper, problem.b)),
-                      np.concatenate((problem.lower, problem.b)), sense)[0]
+    return (np.diag(2.0 * cost), np.zeros(n), np.array(problem.A),
+            np.concatenate((problem.upper, problem.b)),
+            np.concatenate((problem.lower, problem.b)), sense)
+
+
+def _daqp_direct(problem, cost: np.ndarray) -> np.ndarray:
+    """What a user calling DAQP directly writes: build its arrays from the problem, solve."""
+    return daqp.solve(*daqp_arrays(problem, cost))[0]
+
+
+def _time_prepared(problem, cost: np.ndarray) -> float:
+    """The time of ``daqp.solve`` alone, its arrays built before the clock starts."""
+    arrays = daqp_arrays(problem, cost)
+    start = perf_counter()
+    daqp.solve(*arrays)
+    return perf_counter() - start
 
 
 def numpy_closed_form(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -119,43 +139,51 @@ def run(args: argparse.Namespace) -> dict:
     allocators = make_allocators(names, chosen.name)
     problems = chosen.generate(args.count, args.seed)
     default_wpi = make_allocator("wpi")
-    times = {name: [] for name in [*names, DAQP_BASELINE, NUMPY_BASELINE]}
+    # Per name, per problem: the timed calls (so that ratios can be taken on subsets).
+    times = {name: [[] for _ in problems] for name in [*names, *BASELINES]}
     results = {name: [] for name in names}
     with _native_stdout_silenced():
         for allocator in allocators.values():
             allocator.allocate(problems[0])
-    for problem in problems:
+    for index, problem in enumerate(problems):
         cost = np.array(tie_break_cost(problem))
         A, b = np.array(problem.A), np.array(problem.b)
         weights = baseline_weights(chosen.name, problem, default_wpi)
-        baselines = {DAQP_BASELINE: partial(_daqp_direct, problem, cost),
-                     NUMPY_BASELINE: partial(numpy_closed_form, A, b, weights)}
+        baselines = {DAQP_BASELINE: partial(_time, partial(_daqp_direct, problem, cost)),
+                     DAQP_PREPARED: partial(_time_prepared, problem, cost),
+                     NUMPY_BASELINE: partial(_time, partial(numpy_closed_form, A, b, weights))}
         for repetition in range(args.repeat):
             # Each baseline runs right beside its allocator, first or second in turn, so
             # that neither inherits the caches a heavy solver (IPOPT, HiGHS) just evicted
             # more often than the other.
             for name in [*PAIRS, *(name for name in allocators if name not in PAIRS)]:
-                baseline = PAIRS.get(name)
                 if name not in allocators:
                     continue
-                if baseline and repetition % 2:
-                    times[baseline].append(_time(baselines[baseline]))
+                paired = PAIRS.get(name, ())
+                if repetition % 2:
+                    for baseline in paired:
+                        times[baseline][index].append(baselines[baseline]())
                 allocation = allocators[name].allocate(problem)
-                times[name].append(allocation.solve_time)
-                if baseline and not repetition % 2:
-                    times[baseline].append(_time(baselines[baseline]))
+                times[name][index].append(allocation.solve_time)
+                if not repetition % 2:
+                    for baseline in paired:
+                        times[baseline][index].append(baselines[baseline]())
                 if repetition == 0:
                     results[name].append(allocation)
-    for baseline in (DAQP_BASELINE, NUMPY_BASELINE):
-        if times[baseline]:
+    for baseline in BASELINES:
+        if any(times[baseline]):
             continue
-        for problem in problems:  # its allocator was not compared: timed on its own
+        for index, problem in enumerate(problems):  # its allocator was not compared
+            cost = np.array(tie_break_cost(problem))
             if baseline == DAQP_BASELINE:
-                call = partial(_daqp_direct, problem, np.array(tie_break_cost(problem)))
+                call = partial(_time, partial(_daqp_direct, problem, cost))
+            elif baseline == DAQP_PREPARED:
+                call = partial(_time_prepared, problem, cost)
             else:
-                call = partial(numpy_closed_form, np.array(problem.A), np.array(problem.b),
-                               baseline_weights(chosen.name, problem, default_wpi))
-            times[baseline] += [_time(call) for _ in range(args.repeat)]
+                call = partial(_time, partial(
+                    numpy_closed_form, np.array(problem.A), np.array(problem.b),
+                    baseline_weights(chosen.name, problem, default_wpi)))
+            times[baseline][index] += [call() for _ in range(args.repeat)]
 
     exact = [name for name, allocator in allocators.items() if is_exact(allocator)]
     best = []
@@ -170,9 +198,10 @@ def run(args: argparse.Namespace) -> dict:
                     "repeat": args.repeat, "reachable": len(reachable), "exact": exact,
                     "allocators": {}}
     rows = []
-    for name in [*names, DAQP_BASELINE, NUMPY_BASELINE]:
-        entry = {"time_median_s": float(np.median(times[name])),
-                 "time_p99_s": percentile(times[name], 99)}
+    flat = {name: [t for per in per_problem for t in per] for name, per_problem in times.items()}
+    for name in [*names, *BASELINES]:
+        entry = {"time_median_s": float(np.median(flat[name])),
+                 "time_p99_s": percentile(flat[name], 99)}
         counts: dict[str, int] = {}
         if name in results:
             gaps = [(results[name][i].objective - best[i]) / max(best[i], 1e-12)
@@ -194,6 +223,16 @@ def run(args: argparse.Namespace) -> dict:
     ratios = {}
     if "qp" in median:
         ratios["qp / daqp direct"] = median["qp"] / median[DAQP_BASELINE]
+        ratios["qp / daqp.solve on prepared arrays"] = median["qp"] / median[DAQP_PREPARED]
+        unreachable = [result.status is Status.INFEASIBLE for result in results["qp"]]
+        for label, subset in (("reachable", False), ("unreachable", True)):
+            chosen_indices = [i for i, flag in enumerate(unreachable) if flag is subset]
+            if chosen_indices and len(chosen_indices) < len(problems):
+                qp_times = [t for i in chosen_indices for t in times["qp"][i]]
+                daqp_times = [t for i in chosen_indices for t in times[DAQP_PREPARED][i]]
+                ratios[f"qp / daqp.solve on prepared arrays, {label} "
+                       f"({len(chosen_indices)})"] = float(np.median(qp_times)
+                                                           / np.median(daqp_times))
     if "wpi" in median:
         ratios["wpi / numpy closed form"] = median["wpi"] / median[NUMPY_BASELINE]
     report["ratios"] = ratios

@@ -51,12 +51,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..settings import RESIDUAL_TOL
 from .kkt import certify_into, certify_point
 
 _EPS = 2.220446049250313e-16
-#: A result is accepted when its residual is this far inside the demand tolerance.
-_ACCEPT = 0.1 * RESIDUAL_TOL
+#: A result is accepted when its residual is within this share of the demand tolerance
+#: (tolerances are arguments, never globals: numba's cache would keep a changed one).
+_ACCEPT_SHARE = 0.1
 #: Rank threshold of the pivoted QR on unit-norm columns.
 _RANK_TOL = 1e-11
 
@@ -68,9 +68,9 @@ UNPROVEN = 0      # something did not check out: leave it to the general path
 
 # Rows of the float work array of dual_newton (one heap allocation: numba allocates every
 # array, and every view costs reference counting, on the hot path).
-_S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS = 0, 1, 2, 3, 4, 5, 6, 7  # n (2 n: _EVA, _EVS)
-_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y = range(8, 20)  # m
-_BT = 20  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
+_S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS, _H = 0, 1, 2, 3, 4, 5, 6, 7, 8  # n (2 n: _EV*)
+_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y = range(9, 21)  # m
+_BT = 21  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
 # Rows of the integer work array.
 _EVC, _ORDER, _FREE, _PERM, _LIVE, _IDX = 0, 1, 2, 3, 4, 5
 
@@ -346,8 +346,8 @@ def _project_out(W, n, m, basis, row) -> None:
 
 @njit(cache=True, error_model="numpy")
 def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, y: np.ndarray, tau: np.ndarray,
-                max_iter: int) -> tuple[int, int]:
+                upper: np.ndarray, y: np.ndarray, tau: np.ndarray, max_iter: int,
+                residual_tol: float) -> tuple[int, int]:
     """Maximise the dual of ``min sum h tau^2, A tau = b, lower <= tau <= upper``
     (module docs) from the multipliers ``y`` (updated in place); ``tau`` receives the
     point, always inside the bounds.
@@ -360,17 +360,20 @@ def dual_newton(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     with the exact line search.
 
     Returns (flag, iterations): flag 1 when ``max |A tau - b|`` is within a tenth of
-    the demand tolerance (``1e-9`` of ``max(max |b|, max_p sum_i |A_pi tau_i|)``), -1
+    the demand tolerance (``residual_tol / 10`` of ``max(max |b|, max_p sum_i |A_pi
+    tau_i|)``), -1
     when the dual is unbounded (the demand is unreachable), 0 otherwise (iteration
     limit, a singular step: not solved)."""
     m, n = A.shape
     W, K = _work(m, n)
-    return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K)
+    return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, _ACCEPT_SHARE * residual_tol,
+                        W, K)
 
 
 @njit(cache=True, error_model="numpy")
-def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, int]:
-    """:func:`dual_newton` on the work arrays of :func:`_work` (at least that size)."""
+def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple[int, int]:
+    """:func:`dual_newton` on the work arrays of :func:`_work` (at least that size);
+    ``accept``: the relative residual accepted."""
     m, n = A.shape
     demand = 0.0
     for r in range(m):
@@ -413,7 +416,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, in
             return 0, iterations  # NaN or overflow: no answer here
         if residual <= 4.0 * _EPS * size:
             return 1, iterations  # round-off: nothing left to gain (also b = 0, tau = 0)
-        accepted = residual <= _ACCEPT * size
+        accepted = residual <= accept * size
         # The face's own optimum, and whether it is the problem's.
         rank = _face_solve(A, b, tau, W, K)
         basis = 0
@@ -465,7 +468,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, in
                     terms += abs(term)
                 face_residual = max(face_residual, abs(acc))
                 face_size = max(face_size, terms)
-            if face_residual <= _ACCEPT * face_size:
+            if face_residual <= accept * face_size:
                 for i in range(n):
                     if K[_FREE, i]:
                         tau[i] = min(max(W[_XF, i], lower[i]), upper[i])
@@ -487,7 +490,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, in
             outside = 0.0
             for r in range(m):
                 outside = max(outside, abs(W[_RHS, r]))
-            if outside > 1e-3 * _ACCEPT * size:
+            if outside > 1e-3 * accept * size:
                 for r in range(m):
                     W[_P, r] = W[_RHS, r]
         psi0 = 0.0
@@ -520,7 +523,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K) -> tuple[int, in
 @njit(cache=True, error_model="numpy")
 def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray, y: np.ndarray, tau: np.ndarray, max_iter: int,
-                 W: np.ndarray, K: np.ndarray) -> tuple[int, int]:
+                 accept: float, W: np.ndarray, K: np.ndarray) -> tuple[int, int]:
     """:func:`dual_newton` in unit-norm columns when the column norms spread over more
     than three decades (an exact change of variables, ``x_i = |a_i| tau_i``: the multipliers
     are the same; columns over many decades otherwise leave ``t(y)`` at the mercy of
@@ -549,7 +552,7 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
             smallest = min(smallest, norm[i])
             largest = max(largest, norm[i])
     if not largest > 1e3 * smallest:
-        return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, W, K)
+        return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K)
     work = np.empty(m * n + 3 * n)
     As = work[:m * n].reshape((m, n))
     hs, ls, us = work[m * n:m * n + n], work[m * n + n:m * n + 2 * n], work[m * n + 2 * n:]
@@ -562,7 +565,7 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
         us[i] = upper[i] * c
         if lower[i] == upper[i]:
             us[i] = ls[i]
-    flag, iterations = _dual_newton(As, b, hs, ls, us, y, tau, max_iter, W, K)
+    flag, iterations = _dual_newton(As, b, hs, ls, us, y, tau, max_iter, accept, W, K)
     for i in range(n):
         c = norm[i] if norm[i] > 0.0 else 1.0
         tau[i] = min(max(tau[i] / c, lower[i]), upper[i])
@@ -576,12 +579,15 @@ UNBOUNDED = -1    # the dual unbounded: the demand is unreachable
 
 
 @njit(cache=True, error_model="numpy")
-def solve_certified(A: np.ndarray, b: np.ndarray, h: np.ndarray, cost: np.ndarray,
-                    lower: np.ndarray, upper: np.ndarray,
-                    tau: np.ndarray) -> tuple[int, int, float, float, float]:
-    """:func:`solve_scaled` from ``y = 0`` with the tie-break cost ``h``, then the demand
-    tolerance and the certificate with the true ``cost``, in one compiled call; ``tau``
-    receives the point (inside the bounds).
+def solve_certified(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray, tau: np.ndarray, residual_tol: float,
+                    tie_break: float) -> tuple[int, int, float, float, float]:
+    """:func:`solve_scaled` from ``y = 0`` with the tie-break cost ``h`` (``cost`` where
+    positive, ``tie_break * max(cost)`` (``tie_break`` if every cost is 0) where zero:
+    :attr:`~allocation.problem.ActuatorSet.tie_break_cost`, computed here to save an
+    argument), then the demand tolerance (``residual_tol`` times its scale) and the
+    certificate with the true ``cost``, in one compiled call; ``tau`` receives the point
+    (inside the bounds).
 
     Returns (code, iterations, ``max |A tau - b|``, the demand tolerance, objective):
     code :data:`CERTIFIED` when the residual is within the tolerance and the duality gap
@@ -589,15 +595,23 @@ def solve_certified(A: np.ndarray, b: np.ndarray, h: np.ndarray, cost: np.ndarra
     :data:`UNBOUNDED` from :func:`dual_newton`."""
     m, n = A.shape
     W, K = _work(m, n)
+    top = 0.0
+    for i in range(n):
+        top = max(top, cost[i])
+    floor = tie_break * (top if top > 0.0 else 1.0)
+    h = W[_H, :n]
+    for i in range(n):
+        h[i] = cost[i] if cost[i] > 0.0 else floor
     y = W[_Y, :m]
     for r in range(m):
         y[r] = 0.0
-    flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n, W, K)
+    flag, iterations = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n,
+                                    _ACCEPT_SHARE * residual_tol, W, K)
     if flag != 1:
         return flag, iterations, np.inf, 0.0, np.inf
     residual, scale, objective, proven = certify_into(A, b, cost, tau, y, lower, upper,
                                                       W[_BT:])
-    tolerance = RESIDUAL_TOL * scale
+    tolerance = residual_tol * scale
     code = CERTIFIED if proven and residual <= tolerance else CONVERGED
     return code, iterations, residual, tolerance, objective
 
@@ -829,7 +843,8 @@ def bounded_least_squares(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
 def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
                              h: np.ndarray, cost: np.ndarray, lower: np.ndarray,
                              upper: np.ndarray, start: np.ndarray, tau1: np.ndarray,
-                             tau: np.ndarray) -> tuple[int, float, float, float, float]:
+                             tau: np.ndarray,
+                             residual_tol: float) -> tuple[int, float, float, float, float]:
     """Both stages of an unreachable demand under the least-residual policy (module docs).
 
     ``tau1`` receives the stage-one point (the bounded least squares from ``start``),
@@ -860,7 +875,7 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
         weighted += (weights[r] * rho[r]) ** 2
         least = max(least, abs(rho[r]))
         scale = max(scale, abs(b[r]), terms)
-    if least <= RESIDUAL_TOL * scale:
+    if least <= residual_tol * scale:
         return REACHABLE, least, np.inf, np.inf, np.inf
     # The bound of every tau in the box: w^T A tau <= sigma, so that
     # ||W (A tau - b)|| >= (w^T b - sigma) / ||W rho||.
@@ -896,7 +911,7 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
     w_one = 0.0
     for r in range(m):
         w_one += abs(w[r])
-    if not gap > RESIDUAL_TOL * scale * w_one or not norm <= gap / norm * (1.0 + 1e-7):
+    if not gap > residual_tol * scale * w_one or not norm <= gap / norm * (1.0 + 1e-7):
         return UNPROVEN, least, np.inf, np.inf, np.inf
     # Stage two: the actuators w pushes hold tau1's bound; the others solve a reduced
     # problem on an orthonormal basis of their columns' range.
@@ -969,7 +984,7 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
                     demand[j] += acc * tau1[index[c]]
             yk = np.zeros(rank)
             tk = np.empty(k)
-            flag, _ = dual_newton(reduced, demand, hk, lk, uk, yk, tk, 10 + 4 * k)
+            flag, _ = dual_newton(reduced, demand, hk, lk, uk, yk, tk, 10 + 4 * k, residual_tol)
             if flag != 1:
                 return UNPROVEN, least, np.inf, np.inf, np.inf
             for c in range(k):
@@ -1003,7 +1018,7 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
         for r in range(m):
             y[r] += lam * w[r]
     residual, scale2, objective, proven = certify_point(A, reached, cost, tau, y, lower, upper)
-    if not proven or not residual <= RESIDUAL_TOL * scale2:
+    if not proven or not residual <= residual_tol * scale2:
         return UNPROVEN, least, np.inf, np.inf, np.inf
     worst = 0.0
     for r in range(m):
@@ -1014,13 +1029,19 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
     return SOLVED, least, worst, residual / scale2 if scale2 > 0.0 else 0.0, objective
 
 
-def compile_kernels() -> None:
-    """Load (or, on a fresh install, compile) the kernels here now: a reachable and an
-    unreachable demand on a small problem."""
-    A = np.array([[1.0, 1.0, 0.5]])
-    h = np.array([1e-9, 1.0, 1.0])
-    lower, upper = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.25, 1.0])
+def compile_kernels(residual_tol: float, tie_break: float) -> None:
+    """Load (or, on a fresh install, compile) the kernels here now, for the argument types
+    of an :class:`~allocation.problem.AllocationProblem` (read-only arrays): a reachable
+    and an unreachable demand on a small problem."""
+    def frozen(*values):
+        array = np.array(values, dtype=float)
+        array.setflags(write=False)
+        return array
+
+    A = frozen(1.0, 1.0, 0.5).reshape(1, 3)
+    cost, lower, upper = frozen(0.0, 1.0, 1.0), frozen(-1.0, -1.0, 0.0), frozen(1.0, 0.25, 1.0)
     tau = np.empty(3)
-    solve_certified(A, np.array([1.5]), h, np.array([0.0, 1.0, 1.0]), lower, upper, tau)
-    least_residual_two_stage(A, np.array([10.0]), np.ones(1), h, np.array([0.0, 1.0, 1.0]),
-                             lower, upper, np.zeros(3), np.empty(3), tau)
+    solve_certified(A, frozen(1.5), cost, lower, upper, tau, residual_tol, tie_break)
+    solve_certified(A, frozen(10.0), cost, lower, upper, tau, residual_tol, tie_break)
+    least_residual_two_stage(A, frozen(10.0), frozen(1.0), frozen(1e-9, 1.0, 1.0), cost,
+                             lower, upper, tau, np.empty(3), np.empty(3), residual_tol)

@@ -31,11 +31,10 @@ def without_free_slopes(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower:
 @njit(cache=True, error_model="numpy")
 def _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work) -> np.ndarray:
     """:func:`without_free_slopes` in ``work`` (at least ``(m + 2, m)``: the basis in
-    its first ``m`` rows, the column in row ``m``, the result, returned, in row
-    ``m + 1``)."""
+    its first ``m`` rows, the column in row ``m``, the result in row ``m + 1``, returned
+    as a view)."""
     m, n = A.shape
-    v = work[m]
-    out = work[m + 1, :m]
+    column, result = m, m + 1
     rank = 0
     for i in range(n):
         if cost[i] != 0.0 or rank == m:
@@ -45,8 +44,9 @@ def _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work) -> np.
             continue
         total = 0.0
         for r in range(m):
-            v[r] = A[r, i]
-            total += v[r] * v[r]
+            value = A[r, i]
+            work[column, r] = value
+            total += value * value
         size = np.sqrt(total)
         if size == 0.0:
             continue
@@ -54,26 +54,26 @@ def _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work) -> np.
             for k in range(rank):
                 dot = 0.0
                 for r in range(m):
-                    dot += work[r, k] * v[r]
+                    dot += work[r, k] * work[column, r]
                 for r in range(m):
-                    v[r] -= dot * work[r, k]
+                    work[column, r] -= dot * work[r, k]
         total = 0.0
         for r in range(m):
-            total += v[r] * v[r]
+            total += work[column, r] * work[column, r]
         left = np.sqrt(total)
         if left > 1e-10 * size:
             for r in range(m):
-                work[r, rank] = v[r] / left
+                work[r, rank] = work[column, r] / left
             rank += 1
     for r in range(m):
-        out[r] = y[r]
+        work[result, r] = y[r]
     for k in range(rank):
         dot = 0.0
         for r in range(m):
-            dot += work[r, k] * out[r]
+            dot += work[r, k] * work[result, r]
         for r in range(m):
-            out[r] -= dot * work[r, k]
-    return out
+            work[result, r] -= dot * work[r, k]
+    return work[result, :m]
 
 
 @njit(cache=True, error_model="numpy")

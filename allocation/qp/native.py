@@ -22,20 +22,20 @@ unreachable demand (two stages), a rank-deficient ``A`` (row reduction) or a fai
 
 from __future__ import annotations
 
-from functools import partial
 from time import perf_counter
 
 import daqp
 import numpy as np
 
-from ..base import Allocator, AllocatorTags, Outcome
+from ..base import NUMERICAL_ERRORS, Allocator, AllocatorTags, Outcome
 from ..problem import AllocationProblem
 from ..result import Allocation, Status, make_allocation
-from ..settings import RESIDUAL_TOL, solver_settings
+from ..settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT, solver_settings
 from .boxqp import (
     CERTIFIED,
     CONVERGED,
     SOLVED,
+    compile_kernels,
     entry_point,
     least_residual_two_stage,
     solve_certified,
@@ -47,10 +47,10 @@ from .kkt import clip_certify_measure
 _EQUALITY = 5  # DAQP's sense flag of an equality row
 _SENSE: dict[tuple[int, int], np.ndarray] = {}  # per (n, m): bounds, then equality rows
 _ONES: dict[int, np.ndarray] = {}  # read-only unit demand weights per m (one kernel type)
-# boxqp.solve_certified's compiled entry point for an AllocationProblem's arrays (C-ordered,
-# read-only float64; tau writable), resolved on first use: numba's dispatch, which
+# The compiled entry points of boxqp's kernels for an AllocationProblem's arrays (C-ordered,
+# read-only float64; outputs writable), resolved on first use: numba's dispatch, which
 # resolves the argument types on every call, costs more than the solve of the UVMS problem.
-_KERNEL: list = [None]
+_KERNEL: list = [None, None]  # solve_certified, least_residual_two_stage
 
 
 def _unit_weights(m: int) -> np.ndarray:
@@ -135,8 +135,8 @@ class FastQP(Allocator):
         tau = np.empty(actuators.n)
         try:
             code, iterations, residual, _, objective = kernel(
-                problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
-                problem.upper, tau)
+                problem.A, problem.b, actuators.cost, problem.lower, problem.upper, tau,
+                RESIDUAL_TOL, TIE_BREAK_WEIGHT)
         except Exception:  # the base class's path runs it again and reports it
             return self._timed(self._solve, problem, warm_start, start)
         if code == CERTIFIED:
@@ -144,13 +144,19 @@ class FastQP(Allocator):
                                    perf_counter() - start,
                                    {"solver": "qp", "path": "boxqp", "iterations": iterations},
                                    problem)
-        return self._timed(partial(self._after_kernel, code, tau), problem, warm_start, start)
+        if code != CONVERGED and problem.demand_policy == "least_residual":
+            outcome = self._two_stage(problem, tau)
+            if outcome is not None:  # proven INFEASIBLE, inside the bounds exactly
+                return make_allocation(outcome.tau, Status.INFEASIBLE, outcome.objective,
+                                       outcome.residual, 0.0, perf_counter() - start,
+                                       outcome.info, problem)
+        return self._timed(self._solve_daqp, problem, warm_start, start)
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         actuators = problem.actuators
         tau = np.empty(actuators.n)
-        args = (problem.A, problem.b, actuators.tie_break_cost, actuators.cost, problem.lower,
-                problem.upper, tau)
+        args = (problem.A, problem.b, actuators.cost, problem.lower, problem.upper, tau,
+                RESIDUAL_TOL, TIE_BREAK_WEIGHT)
         kernel = _KERNEL[0]
         if kernel is None or type(problem) is not AllocationProblem:
             kernel = solve_certified
@@ -181,9 +187,14 @@ class FastQP(Allocator):
         if weights is None:
             weights = _unit_weights(problem.m)
         least_squares, tau = np.empty(actuators.n), np.empty(actuators.n)
-        code, least, residual, _, objective = least_residual_two_stage(
-            problem.A, problem.b, weights, actuators.tie_break_cost, actuators.cost,
-            problem.lower, problem.upper, start, least_squares, tau)
+        args = (problem.A, problem.b, weights, actuators.tie_break_cost, actuators.cost,
+                problem.lower, problem.upper, start, least_squares, tau, RESIDUAL_TOL)
+        kernel = _KERNEL[1]
+        if kernel is None or type(problem) is not AllocationProblem:
+            kernel = least_residual_two_stage
+            if type(problem) is AllocationProblem:
+                _KERNEL[1] = entry_point(least_residual_two_stage, *args)
+        code, least, residual, _, objective = kernel(*args)
         if code != SOLVED:
             return None
         info = {"solver": "qp", "path": "boxqp", "stage": "two-stage",
@@ -227,6 +238,23 @@ class FastQP(Allocator):
             rescued.info.update(path="qp:clarabel after daqp was not certified", daqp=info)
             return rescued
         return outcome
+
+    def warm_up(self) -> None:
+        """:meth:`~allocation.base.Allocator.warm_up` (the compiled method and its two
+        stages, which answer its two allocations), then DAQP's path behind them on the
+        same problems (its workspace, the recovery's bounded least squares and scaled
+        reformulation), so that a first fallback is not late either; state restored."""
+        compile_kernels(RESIDUAL_TOL, TIE_BREAK_WEIGHT)
+        super().warm_up()
+        workspaces, rescue = dict(self._workspaces), self._rescue
+        problem = AllocationProblem([[1.0, 1.0, 0.5]], [1.5], [0.0, 1.0, 1.0],
+                                    [-1.0, -1.0, 0.0], [1.0, 0.25, 1.0])
+        for demand in (problem.b, [10.0]):
+            try:
+                self._solve_daqp(problem.with_demand(demand), None)
+            except (ValueError, *NUMERICAL_ERRORS):
+                pass
+        self._workspaces, self._rescue = workspaces, rescue
 
     def _workspace(self, problem: AllocationProblem) -> _Workspace:
         key = (problem.n, problem.m)
