@@ -378,13 +378,16 @@ class Allocator(ABC):
             from .qp.certificate import compile_kernels  # allocation.qp imports this module
 
             compile_kernels()  # the recovery paths' kernels too, not only the fast path's
-        problem = AllocationProblem([[1.0, 1.0, 0.5]], [1.5], [0.0, 1.0, 1.0],
-                                    [-1.0, -1.0, 0.0], [1.0, 0.25, 1.0])
+        # Two rows and five actuators: numpy's reductions take other code paths on
+        # arrays of one element than on longer ones, loaded on their first use too.
+        problem = AllocationProblem([[1.0, 1.0, 0.5, 0.0, 0.2], [0.0, 0.5, 1.0, 1.0, -0.3]],
+                                    [1.5, 0.5], [0.0, 1.0, 1.0, 0.0, 2.0],
+                                    [-1.0, -1.0, 0.0, -1.0, -1.0], [1.0, 0.25, 1.0, 1.0, 1.0])
         # The allocator's state afterwards is what it was before (the previous commands
         # of a rate limit, a search's last weights): only libraries and kernels stay.
         state = {key: copy.copy(value) if isinstance(value, dict | list) else value
                  for key, value in vars(self).items()}
-        for demand in (problem.b, [10.0]):  # reachable, then not (the recovery's libraries)
+        for demand in (problem.b, [10.0, -10.0]):  # reachable, then not (the recovery's too)
             try:
                 self.allocate(problem.with_demand(demand))
             except (ValueError, *NUMERICAL_ERRORS):
