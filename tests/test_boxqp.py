@@ -155,11 +155,10 @@ def test_two_stages_against_bvls_and_the_reference(weighted):
                                           10.0 ** rng.uniform(-2, 2, size=problem.m))
         weights = np.ones(problem.m) if problem.demand_weights is None \
             else problem.demand_weights
-        start = np.clip(np.zeros(problem.n), problem.lower, problem.upper)
-        first, second = np.empty(problem.n), np.empty(problem.n)
+        second = np.clip(np.zeros(problem.n), problem.lower, problem.upper)  # the start
         code, least, residual, _, _ = boxqp.least_residual_two_stage(
-            problem.A, problem.b, weights, problem.actuators.tie_break_cost, problem.cost,
-            problem.lower, problem.upper, start, first, second, RESIDUAL_TOL)
+            problem.A, problem.b, weights, problem.cost, problem.lower, problem.upper,
+            second, RESIDUAL_TOL, TIE_BREAK_WEIGHT)
         if code != boxqp.SOLVED:
             continue
         solved += 1
@@ -170,6 +169,10 @@ def test_two_stages_against_bvls_and_the_reference(weighted):
         scipy_best = lsq_linear(M, rest, bounds=(problem.lower[live], problem.upper[live]),
                                 method="bvls", tol=1e-15, lsq_solver="exact")
         best = np.linalg.norm(M @ scipy_best.x - rest)
+        first = np.empty(problem.n)  # stage one alone, from the same start
+        assert boxqp.bounded_least_squares(problem.A, problem.b, weights, problem.lower,
+                                           problem.upper, np.clip(np.zeros(problem.n),
+                                           problem.lower, problem.upper), first)
         for tau in (first, second):
             ours = np.linalg.norm(weights * (problem.A @ tau - problem.b))
             assert ours <= best * (1 + 1e-7) + 1e-9 * np.linalg.norm(rest), case.family
@@ -246,13 +249,25 @@ def test_fast_path_answers_the_uvms_shape_and_falls_back_where_the_tie_break_mov
     assert result.status is Status.OPTIMAL and result.info["path"] == "boxqp"
     assert prove_optimal(problem, result.tau).proven
     # Costs over 20 decades with zero costs beside them: the tie-break (1e-9 of the largest)
-    # outweighs the cheapest real cost, the compiled result is not certified, and the
-    # scaled reformulation behind it is.
+    # outweighs the cheapest real cost and moves the optimum; the kernel's second attempt,
+    # with the tie-break relative to the cheapest cost, is certified.
     skewed = AllocationProblem([[1.0, 1.0, 1.0]], [1.0], [1e10, 1e-10, 0.0],
                                [-1.0, -1.0, -0.5], [1.0, 1.0, 0.5])
     result = qp.allocate(skewed)
-    assert result.status is Status.OPTIMAL and result.info["path"] != "boxqp"
+    assert result.status is Status.OPTIMAL and result.info["path"] == "boxqp"
     assert prove_optimal(skewed, result.tau).proven
+    # Columns over 12 decades against costs of one scale: where the compiled method does
+    # not certify, DAQP's path behind it answers (and is proven).
+    behind = 0
+    for case in cases(150, seed=3, families=["column_scales"]):
+        if _solve(case.problem)[0] == boxqp.CERTIFIED:
+            continue
+        result = qp.allocate(case.problem)
+        assert result.info["path"] != "boxqp" and result.success
+        if result.status is Status.OPTIMAL:
+            assert prove_optimal(case.problem, result.tau).proven
+        behind += 1
+    assert behind > 0
 
 
 def test_per_step_bounds_and_demand_weights_take_the_fast_path():

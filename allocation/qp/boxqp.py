@@ -51,7 +51,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kkt import certify_into, certify_point
+from .kkt import certify_into
 
 _EPS = 2.220446049250313e-16
 #: A result is accepted when its residual is within this share of the demand tolerance
@@ -512,6 +512,13 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple
             W[_V, i] = acc if abs(acc) > 1e-13 * magnitude else 0.0
         alpha, left, terms, unbounded = _line_search(W, K, h, lower, upper, psi0, pb)
         if unbounded and left > 1e-10 * terms:
+            # The ray's point: every actuator v moves on at the bound it goes to (the
+            # bounded least squares starts there).
+            for i in range(n):
+                if W[_V, i] > 0.0:
+                    tau[i] = lower[i]
+                elif W[_V, i] < 0.0:
+                    tau[i] = upper[i]
             return -1, iterations
         if not alpha > 0.0 or not alpha < np.inf:
             return (1 if accepted else 0), iterations
@@ -612,8 +619,34 @@ def solve_certified(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.nd
     residual, scale, objective, proven = certify_into(A, b, cost, tau, y, lower, upper,
                                                       W[_BT:])
     tolerance = residual_tol * scale
-    code = CERTIFIED if proven and residual <= tolerance else CONVERGED
-    return code, iterations, residual, tolerance, objective
+    if proven and residual <= tolerance:
+        return CERTIFIED, iterations, residual, tolerance, objective
+    # Not proven: when costs span decades, the tie-break (relative to the largest cost)
+    # can outweigh the cheapest real cost and move the optimum. Once more with the
+    # tie-break relative to the cheapest positive cost (as the scaled reformulation of
+    # allocation.qp.formulation does), from the multipliers reached.
+    cheapest = np.inf
+    zero = False
+    for i in range(n):
+        if cost[i] > 0.0:
+            cheapest = min(cheapest, cost[i])
+        else:
+            zero = True
+    if zero and cheapest < top:
+        for i in range(n):
+            if not cost[i] > 0.0:
+                h[i] = tie_break * cheapest
+        flag, more = solve_scaled(A, b, h, lower, upper, y, tau, 10 + 4 * n,
+                                  _ACCEPT_SHARE * residual_tol, W, K)
+        iterations += more
+        if flag != 1:
+            return flag, iterations, np.inf, 0.0, np.inf
+        residual, scale, objective, proven = certify_into(A, b, cost, tau, y, lower, upper,
+                                                          W[_BT:])
+        tolerance = residual_tol * scale
+        if proven and residual <= tolerance:
+            return CERTIFIED, iterations, residual, tolerance, objective
+    return CONVERGED, iterations, residual, tolerance, objective
 
 
 def entry_point(dispatcher, *args):
@@ -841,25 +874,34 @@ def bounded_least_squares(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
 
 @njit(cache=True, error_model="numpy")
 def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
-                             h: np.ndarray, cost: np.ndarray, lower: np.ndarray,
-                             upper: np.ndarray, start: np.ndarray, tau1: np.ndarray,
-                             tau: np.ndarray,
-                             residual_tol: float) -> tuple[int, float, float, float, float]:
+                             cost: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                             tau: np.ndarray, residual_tol: float,
+                             tie_break: float) -> tuple[int, float, float, float, float]:
     """Both stages of an unreachable demand under the least-residual policy (module docs).
 
-    ``tau1`` receives the stage-one point (the bounded least squares from ``start``),
-    ``tau`` the stage-two point. Returns (code, ``max |A tau1 - b|``, ``max |A tau - b|``,
-    ``max |A tau - A tau1|`` over its demand tolerance's scale (<= the residual
-    tolerance), ``sum cost tau^2``): code :data:`SOLVED` when the demand is proven
-    unreachable, ``tau1`` proven of least weighted residual and ``tau`` certified the
-    least cost of ``A tau1``; :data:`REACHABLE` when ``tau1`` meets the demand;
-    :data:`UNPROVEN` otherwise."""
+    ``tau``: in, the start of the bounded least squares (stage one, ``tau_1``); out, the
+    stage-two point (the least cost of ``A tau_1`` with the tie-break cost of
+    :func:`solve_certified`, certified with the true cost). Returns (code,
+    ``max |A tau_1 - b|``, ``max |A tau - b|``, ``max |A tau - A tau_1|`` over its demand
+    tolerance's scale (<= the residual tolerance), ``sum cost tau^2``): code
+    :data:`SOLVED` when the demand is proven unreachable, ``tau_1`` proven of least
+    weighted residual and ``tau`` certified the least cost of ``A tau_1``;
+    :data:`REACHABLE` when ``tau_1`` meets the demand; :data:`UNPROVEN` otherwise (then
+    ``tau`` keeps the bounds but is no answer)."""
     m, n = A.shape
-    if not bounded_least_squares(A, b, weights, lower, upper, start, tau1):
+    tau1 = np.empty(n)
+    if not bounded_least_squares(A, b, weights, lower, upper, tau, tau1):
+        for i in range(n):
+            tau[i] = tau1[i]
         return UNPROVEN, np.inf, np.inf, np.inf, np.inf
-    rho = np.empty(m)
-    w = np.empty(m)
-    reached = np.empty(m)
+    top = 0.0
+    for i in range(n):
+        top = max(top, cost[i])
+    floor = tie_break * (top if top > 0.0 else 1.0)
+    width = max(m, n)
+    F = np.empty((10 + 2 * m, width))  # rows: the vectors below, U (m rows), work (m + 2)
+    RHO, WV, REACHED, SLOPE, SIG, Y = 0, 1, 2, 3, 4, 5
+    BASIS, REST = 8, 8 + m
     least = 0.0
     scale = 0.0
     weighted = 0.0
@@ -869,30 +911,39 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
         for i in range(n):
             acc += A[r, i] * tau1[i]
             terms += abs(A[r, i] * tau1[i])
-        reached[r] = acc
-        rho[r] = b[r] - acc
-        w[r] = weights[r] * weights[r] * rho[r]
-        weighted += (weights[r] * rho[r]) ** 2
-        least = max(least, abs(rho[r]))
+        F[REACHED, r] = acc
+        rho = b[r] - acc
+        F[RHO, r] = rho
+        F[WV, r] = weights[r] * weights[r] * rho
+        weighted += (weights[r] * rho) ** 2
+        least = max(least, abs(rho))
         scale = max(scale, abs(b[r]), terms)
     if least <= residual_tol * scale:
         return REACHABLE, least, np.inf, np.inf, np.inf
     # The bound of every tau in the box: w^T A tau <= sigma, so that
     # ||W (A tau - b)|| >= (w^T b - sigma) / ||W rho||.
-    a = np.empty(n)
     sigma = 0.0
     size = 0.0
     gap = 0.0
+    w_one = 0.0
+    w_top = 0.0
     for r in range(m):
-        gap += w[r] * b[r]
-        size += abs(w[r] * b[r])
+        gap += F[WV, r] * b[r]
+        size += abs(F[WV, r] * b[r])
+        w_one += abs(F[WV, r])
+        w_top = max(w_top, abs(F[WV, r]))
     for i in range(n):
         acc = 0.0
         magnitude = 0.0
+        column = 0.0
         for r in range(m):
-            acc += A[r, i] * w[r]
-            magnitude += abs(A[r, i] * w[r])
-        a[i] = acc
+            acc += A[r, i] * F[WV, r]
+            magnitude += abs(A[r, i] * F[WV, r])
+            column += abs(A[r, i])
+        F[SLOPE, i] = acc
+        # a_i is round-off below 1e-9 of |A_i|_1 max |w| (not of sum_r |A_ri w_r|: the rows
+        # the least squares meets leave w round-off, which a column on those rows sees).
+        F[SIG, i] = column * w_top
         if acc > 0.0:
             bound = upper[i]
         elif acc < 0.0:
@@ -908,116 +959,115 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
     norm = np.sqrt(weighted)
     # Proven: the demand is unreachable by more than its tolerance (in the max norm,
     # |w^T (b - A tau)| <= ||w||_1 max |b - A tau|), and tau1's weighted residual the least.
-    w_one = 0.0
-    for r in range(m):
-        w_one += abs(w[r])
     if not gap > residual_tol * scale * w_one or not norm <= gap / norm * (1.0 + 1e-7):
         return UNPROVEN, least, np.inf, np.inf, np.inf
     # Stage two: the actuators w pushes hold tau1's bound; the others solve a reduced
-    # problem on an orthonormal basis of their columns' range.
-    significance = np.empty(n)
-    for i in range(n):
-        acc = 0.0
-        for r in range(m):
-            acc += abs(A[r, i] * w[r])
-        significance[i] = acc
-    pinned = np.zeros(n, dtype=np.bool_)
+    # problem on an orthonormal basis U of their columns' range.
+    index = np.empty(n, dtype=np.int64)  # the free ones, then (from the end) the pinned
     k = 0
+    pinned = n
     for i in range(n):
-        if lower[i] == upper[i] or abs(a[i]) > 1e-9 * significance[i]:
-            pinned[i] = True
-            tau[i] = lower[i] if (lower[i] == upper[i] or a[i] < 0.0) else upper[i]
+        if lower[i] == upper[i] or abs(F[SLOPE, i]) > 1e-9 * F[SIG, i]:
+            pinned -= 1
+            index[pinned] = i
+            tau[i] = lower[i] if (lower[i] == upper[i] or F[SLOPE, i] < 0.0) else upper[i]
             if tau[i] != tau1[i]:
                 return UNPROVEN, least, np.inf, np.inf, np.inf
         else:
+            index[k] = i
             k += 1
-    y = np.zeros(m)
-    if k > 0:
-        rest = np.empty((m, k))
-        index = np.empty(k, dtype=np.int64)
-        c = 0
-        for i in range(n):
-            if not pinned[i]:
-                index[c] = i
-                c += 1
-        # Orthonormal basis U of the range of the free columns (Gram-Schmidt, twice).
-        U = np.zeros((m, m))
-        rank = 0
+    for r in range(m):
+        F[Y, r] = 0.0
+    rank = 0
+    for c in range(k):  # Gram-Schmidt, twice
+        i = index[c]
+        top = 0.0
+        for r in range(m):
+            top = max(top, abs(A[r, i]))
+        if top == 0.0 or rank == m:
+            continue
+        total = 0.0
+        for r in range(m):
+            F[REST, r] = A[r, i] / top
+            total += F[REST, r] * F[REST, r]
+        for _ in range(2):
+            for j in range(rank):
+                dot = 0.0
+                for r in range(m):
+                    dot += F[BASIS + r, j] * F[REST, r]
+                for r in range(m):
+                    F[REST, r] -= dot * F[BASIS + r, j]
+        left = 0.0
+        for r in range(m):
+            left += F[REST, r] * F[REST, r]
+        if left > 1e-20 * total:
+            left = np.sqrt(left)
+            for r in range(m):
+                F[BASIS + r, rank] = F[REST, r] / left
+            rank += 1
+    if k > 0 and rank == 0:
         for c in range(k):
             i = index[c]
-            top = 0.0
-            for r in range(m):
-                rest[r, c] = A[r, i]
-                top = max(top, abs(A[r, i]))
-            if top == 0.0 or rank == m:
-                continue
-            vec = rest[:, c] / top
-            size0 = np.sqrt(np.sum(vec * vec))
-            for _ in range(2):
-                for j in range(rank):
-                    vec -= np.sum(U[:, j] * vec) * U[:, j]
-            left = np.sqrt(np.sum(vec * vec))
-            if left > 1e-10 * size0:
-                U[:, rank] = vec / left
-                rank += 1
-        if rank == 0:
-            for c in range(k):
-                i = index[c]
-                tau[i] = min(max(0.0, lower[i]), upper[i])
-        else:
-            reduced = np.empty((rank, k))
-            demand = np.zeros(rank)
-            hk = np.empty(k)
-            lk = np.empty(k)
-            uk = np.empty(k)
-            for c in range(k):
-                i = index[c]
-                hk[c] = h[i]
-                lk[c] = lower[i]
-                uk[c] = upper[i]
-            for j in range(rank):
-                for c in range(k):
-                    acc = 0.0
-                    for r in range(m):
-                        acc += U[r, j] * rest[r, c]
-                    reduced[j, c] = acc
-                    demand[j] += acc * tau1[index[c]]
-            yk = np.zeros(rank)
-            tk = np.empty(k)
-            flag, _ = dual_newton(reduced, demand, hk, lk, uk, yk, tk, 10 + 4 * k, residual_tol)
-            if flag != 1:
-                return UNPROVEN, least, np.inf, np.inf, np.inf
-            for c in range(k):
-                tau[index[c]] = tk[c]
-            for r in range(m):
-                acc = 0.0
-                for j in range(rank):
-                    acc += U[r, j] * yk[j]
-                y[r] = acc
-        # w without its part in that range (zero in exact arithmetic).
+            tau[i] = min(max(0.0, lower[i]), upper[i])
+    elif k > 0:
+        reduced = np.empty((rank, k))
+        G = np.empty((6, max(k, rank)))  # h, lower, upper, tau and y of the reduced, demand
+        for c in range(k):
+            i = index[c]
+            G[0, c] = cost[i] if cost[i] > 0.0 else floor
+            G[1, c] = lower[i]
+            G[2, c] = upper[i]
         for j in range(rank):
-            dot = np.sum(U[:, j] * w)
-            for r in range(m):
-                w[r] -= dot * U[r, j]
+            total = 0.0
+            for c in range(k):
+                i = index[c]
+                acc = 0.0
+                for r in range(m):
+                    acc += F[BASIS + r, j] * A[r, i]
+                reduced[j, c] = acc
+                total += acc * tau1[i]
+            G[5, j] = total
+            G[4, j] = 0.0
+        flag, _ = dual_newton(reduced, G[5, :rank], G[0, :k], G[1, :k], G[2, :k],
+                              G[4, :rank], G[3, :k], 10 + 4 * k, residual_tol)
+        if flag != 1:
+            return UNPROVEN, least, np.inf, np.inf, np.inf
+        for c in range(k):
+            tau[index[c]] = G[3, c]
+        for r in range(m):
+            acc = 0.0
+            for j in range(rank):
+                acc += F[BASIS + r, j] * G[4, j]
+            F[Y, r] = acc
+    # w without its part in that range (zero in exact arithmetic).
+    for j in range(rank):
+        dot = 0.0
+        for r in range(m):
+            dot += F[BASIS + r, j] * F[WV, r]
+        for r in range(m):
+            F[WV, r] -= dot * F[BASIS + r, j]
     # lambda: every pinned actuator's multiplier of the right sign for the true cost,
     # z_i = -(2 c_i tau_i + a_i^T y) >= 0 at an upper bound, <= 0 at a lower one.
     lam = np.inf
-    for i in range(n):
-        if not pinned[i] or lower[i] == upper[i]:
+    for c in range(pinned, n):
+        i = index[c]
+        if lower[i] == upper[i]:
             continue
         slope = 0.0
         base = 2.0 * cost[i] * tau[i]
         for r in range(m):
-            slope += A[r, i] * w[r]
-            base += A[r, i] * y[r]
-        if slope * a[i] <= 0.0:
+            slope += A[r, i] * F[WV, r]
+            base += A[r, i] * F[Y, r]
+        if slope * F[SLOPE, i] <= 0.0:
             return UNPROVEN, least, np.inf, np.inf, np.inf
-        sign = 1.0 if a[i] > 0.0 else -1.0
+        sign = 1.0 if F[SLOPE, i] > 0.0 else -1.0
         lam = min(lam, -sign * base / abs(slope))
+    y = F[Y, :m]
     if lam < np.inf:
         for r in range(m):
-            y[r] += lam * w[r]
-    residual, scale2, objective, proven = certify_point(A, reached, cost, tau, y, lower, upper)
+            y[r] += lam * F[WV, r]
+    residual, scale2, objective, proven = certify_into(A, F[REACHED, :m], cost, tau, y,
+                                                      lower, upper, F[BASIS:])
     if not proven or not residual <= residual_tol * scale2:
         return UNPROVEN, least, np.inf, np.inf, np.inf
     worst = 0.0
@@ -1043,5 +1093,5 @@ def compile_kernels(residual_tol: float, tie_break: float) -> None:
     tau = np.empty(3)
     solve_certified(A, frozen(1.5), cost, lower, upper, tau, residual_tol, tie_break)
     solve_certified(A, frozen(10.0), cost, lower, upper, tau, residual_tol, tie_break)
-    least_residual_two_stage(A, frozen(10.0), frozen(1.0), frozen(1e-9, 1.0, 1.0), cost,
-                             lower, upper, tau, np.empty(3), np.empty(3), residual_tol)
+    least_residual_two_stage(A, frozen(10.0), frozen(1.0), cost, lower, upper, tau,
+                             residual_tol, tie_break)

@@ -179,16 +179,14 @@ class FastQP(Allocator):
                 return outcome
         return self._solve_daqp(problem, warm_start)
 
-    def _two_stage(self, problem: AllocationProblem, start: np.ndarray) -> Outcome | None:
-        """The compiled two stages from the dual method's last point, or None when they
-        do not prove the demand unreachable and certify stage two."""
-        actuators = problem.actuators
+    def _two_stage(self, problem: AllocationProblem, tau: np.ndarray) -> Outcome | None:
+        """The compiled two stages from the dual method's last point ``tau`` (overwritten),
+        or None when they do not prove the demand unreachable and certify stage two."""
         weights = problem.demand_weights
         if weights is None:
             weights = _unit_weights(problem.m)
-        least_squares, tau = np.empty(actuators.n), np.empty(actuators.n)
-        args = (problem.A, problem.b, weights, actuators.tie_break_cost, actuators.cost,
-                problem.lower, problem.upper, start, least_squares, tau, RESIDUAL_TOL)
+        args = (problem.A, problem.b, weights, problem.actuators.cost, problem.lower,
+                problem.upper, tau, RESIDUAL_TOL, TIE_BREAK_WEIGHT)
         kernel = _KERNEL[1]
         if kernel is None or type(problem) is not AllocationProblem:
             kernel = least_residual_two_stage
