@@ -51,7 +51,6 @@ from .options import (
     scenario_names,
     scenario_overrides,
 )
-from .report import format_table
 from .study_draws import Draw, draw_robot, features, load_ranges, study_settings
 from .study_stats import JOINTS, evaluate, make_claims, sensitivities
 from .sweep import run_tasks
@@ -417,6 +416,8 @@ def _number(value: float | None, measure: str) -> str:
 
 def claims_table(report: Mapping[str, Any]) -> str:
     """The terminal table of the claims."""
+    from .report import format_table
+
     rows = []
     for row in report["claims"].values():
         lo, hi = row["ci"]
@@ -441,6 +442,8 @@ def sensitivity_table(report: Mapping[str, Any], top: int,
                       claims: Sequence[str] = HEADLINE) -> str:
     """Per headline claim and allocator, the ``top`` parameters by ``|rho|`` (``*``:
     significant after Bonferroni over the parameters, p < 0.05 / tests)."""
+    from .report import format_table
+
     rows = []
     for key in claims:
         for entry_key, entry in report["sensitivity"].items():
@@ -458,6 +461,8 @@ def sensitivity_table(report: Mapping[str, Any], top: int,
 
 def scenario_table(report: Mapping[str, Any], claims: Sequence[str] = HEADLINE) -> str:
     """Per headline claim and allocator, the share where it holds in each scenario."""
+    from .report import format_table
+
     scenarios = report["study"]["scenarios"]
     rows = []
     for key in claims:

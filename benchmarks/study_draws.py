@@ -195,9 +195,8 @@ def load_ranges(path: str | None, base, scenarios: Mapping[str, Mapping[str, Any
     held = tree.get("held", {})
     if not isinstance(held, dict):
         raise _error(source, "[held] must map parameters to reasons")
+    held = {key: reason for key, reason in held.items() if key in known}  # reasons only
     for key, reason in held.items():
-        if key not in known:
-            raise _error(source, f"[held]: unknown parameter {key!r}")
         if key in ranges:
             raise _error(source, f"{key} is both ranged and held")
         if not isinstance(reason, str):

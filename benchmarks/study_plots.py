@@ -94,7 +94,8 @@ def _panel(axis, key: str, rows: Sequence[dict[str, Any]]) -> None:
             pad = 0.1 * (high - low)
             reference = [first["paper_value"]] if first["paper_value"] is not None else []
             axis.set_ylim(min([low - pad, *reference]) - pad, max([high + pad, *reference]) + pad)
-    axis.axhline(0.0 if first["measure"] != "value" else 1.0, color="0.6", lw=0.8)
+    if first["measure"] != "value":
+        axis.axhline(0.0, color="0.6", lw=0.8)
     if first["paper_value"] is not None:
         axis.axhline(first["paper_value"], color="tab:red", ls="--", lw=1.2,
                      label=f"paper {first['paper']}" if first["paper"] != "-"

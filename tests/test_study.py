@@ -76,6 +76,8 @@ def test_shipped_file_accounts_for_every_parameter_with_a_reason():
     ranged, held = set(ranges.ranges), set(ranges.held)
     assert not ranged & held
     assert ranged | held == set(base), sorted(set(base) - ranged - held)
+    shipped = study_draws.study_settings()["held"]
+    assert set(shipped) <= set(base), sorted(set(shipped) - set(base))  # none stale
     assert all(r.reason and len(r.reason) > 15 for r in ranges.ranges.values())
     assert all(reason for reason in ranges.held.values())
     # Every [paper] parameter is held; the default +-20 % is the common range.
@@ -391,7 +393,7 @@ def _cli(*argv):
     return done, wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-@pytest.mark.parametrize(("argv", "message"), [
+BAD_INPUT = [
     (["--runs", "0"], "argument --runs: must be >= 1, got 0"),
     (["--runs", "2.5"], "argument --runs: expected an integer, got '2.5'"),
     (["--runs", "many"], "argument --runs: expected an integer"),
@@ -402,11 +404,34 @@ def _cli(*argv):
     (["--ranges", "RANGES"], "leaves it invalid: "),
     (["--turn-deg", "1"], "--turn-deg: "),
     (["--duration", "10"], "--duration 10 s is shorter than the longest valve turn"),
-])
-def test_bad_input_one_line_exit_2_within_a_second(tmp_path, argv, message):
+    (["--reanalyse", "/nonexistent/study.json"], "--reanalyse: cannot read"),
+]
+
+
+def _bad_ranges(tmp_path, argv):
     bad = tmp_path / "bad.toml"
     bad.write_text('[ranges."vehicle.mass"]\nrelative = 1.2\nreason = "too wide"\n')
-    argv = [str(bad) if item == "RANGES" else item for item in argv]
+    return [str(bad) if item == "RANGES" else item for item in argv]
+
+
+@pytest.mark.parametrize(("argv", "message"), BAD_INPUT)
+def test_bad_input_one_line_exit_2_before_any_run(tmp_path, capsys, monkeypatch, argv,
+                                                   message):
+    def no_runs(*args, **kwargs):
+        raise AssertionError("a run started")
+
+    monkeypatch.setattr(study_bench, "run_tasks", no_runs)
+    monkeypatch.setattr(study_bench, "make_draws", no_runs)
+    code = main(["study", *_bad_ranges(tmp_path, argv)])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "" and len(lines) == 1, err
+    assert message in lines[0] and "Traceback" not in err
+
+
+@pytest.mark.parametrize(("argv", "message"), [BAD_INPUT[0], BAD_INPUT[4], BAD_INPUT[7]])
+def test_bad_input_at_the_console_within_a_second(tmp_path, argv, message):
+    argv = _bad_ranges(tmp_path, argv)
     figures = []
     for _ in range(3):  # best of three on a busy machine: wall or CPU under 1 s
         done, wall, cpu = _cli(*argv)
@@ -418,4 +443,5 @@ def test_bad_input_one_line_exit_2_within_a_second(tmp_path, argv, message):
         assert lines[0].startswith("uvms-bench study: error:")
         if min(wall, cpu) < 1.0:
             break
+    print(f"study {' '.join(argv)}: {figures} (wall s, CPU s)")
     assert min(min(f) for f in figures) < 1.0, figures
