@@ -129,9 +129,31 @@ def valve_tasks(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[
     for scenario in scenarios:
         scenario_params = scenario_overrides(scenario, overrides)
         check_params(params, scenario_params, duration)
+        check_fault(params, scenario_params, duration, scenario)
         tasks += [ValveTask(scenario, seed, name, scenario_params, params, duration,
                             search_period, plot_every) for seed in seeds for name in names]
     return tasks
+
+
+def check_fault(params: str | None, overrides: dict[str, Any], duration: float,
+                scenario: str) -> None:
+    """A scenario's plant fault and rate limits checked up front (``ValueError`` naming
+    the scenario: a fault outside the run, an unknown actuator or mode, a rate <= 0)."""
+    from models import load_params
+    from models.plant import Fault
+
+    p = load_params(params, overrides)
+    try:
+        fault = Fault.from_params(p)
+        if fault is not None:
+            fault.check_time(float(duration))
+        if p["control.rate_limit.enabled"]:
+            for key in ("force_rate", "moment_rate", "joint_rate"):
+                if not p[f"control.rate_limit.{key}"] > 0:
+                    raise ValueError(f"control.rate_limit.{key} must be > 0, got "
+                                     f"{p[f'control.rate_limit.{key}']!r}")
+    except ValueError as exc:
+        raise ValueError(f"scenario {scenario}: {exc}") from None
 
 
 def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict[str, Any]:
@@ -195,8 +217,9 @@ def time_split(summary: dict[str, Any]) -> tuple[float, float, float, float]:
     return allocator, wall - allocator, per_step, ratio
 
 
-def print_valve(report: dict[str, Any]) -> None:
-    """The paper's Tables 7-11, the run times, and the sweep when there is one."""
+def print_valve(report: dict[str, Any], targets: bool = True) -> None:
+    """The paper's Tables 7-11, the unmet demand, the run times (and with ``targets``
+    the wall-time targets), and the sweep when there is one."""
     runs = {name: entry["summary"] for name, entry in report["allocators"].items()}
     baseline = FIXED if FIXED in runs else next(iter(runs))
     some = next(iter(runs.values()))
@@ -224,6 +247,12 @@ def print_valve(report: dict[str, Any]) -> None:
                            [[w, *(e[end][i] for e in weighted.values()
                                   for end in ("weights_min", "weights_max"))]
                             for i, w in enumerate(WEIGHT_NAMES)]))
+    print("\nunmet demand |b - A tau| of the allocations (N, N m; integral over the run "
+          "and the 4 rows of u, N s + N m s); not met = failed + infeasible + saturated")
+    print(format_table(["allocator", "max unmet", "unmet integral", "not met"],
+                       [[name, s.get("max_unmet", float("nan")),
+                         s.get("unmet_integral", float("nan")), s["failed_allocations"]]
+                        for name, s in runs.items()]))
     print("\nrun (wall time = allocator calls + rest: model, controller, plant, recording)")
     print(format_table(["allocator", "wall s", "alloc s", "rest s", "rest us/step", "wall/alloc",
                         "alloc med us", "search med us", "sum tau_j^2 dt", "closure",
@@ -233,18 +262,19 @@ def print_valve(report: dict[str, Any]) -> None:
                          s["max_constraint_violation"],
                          *status_columns(report["allocators"][name]["status_counts"])]
                         for name, s in runs.items()]))
-    for name, target in report["targets"].items():
+    for name, target in (report["targets"] if targets else {}).items():
         print(f"target {name}: 60 s run under {target['target_s']:g} s: "
               f"{target['projected_60s_s']:.2f} s ({'met' if target['met'] else 'MISSED'}; "
               "measured with the sweep's other runs in parallel)")
-    for name, target in report.get("share_targets", {}).items():
+    for name, target in (report.get("share_targets", {}) if targets else {}).items():
         print(f"target {name}: wall time at most {target['target']:g}x its allocator calls: "
               f"{target['ratio']:.2f}x ({target['allocator_s']:.2f} s of {target['wall_s']:.2f} s; "
               f"{'met' if target['met'] else 'MISSED'}; ratio within the run)")
     if any(len(entry["runs"]) > 1 for entry in report["allocators"].values()):
         print("\nsweep, every scenario and seed")
         print(format_table(["allocator", "scenario", "seed", "max err deg", "final err deg",
-                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "wall s",
+                            "max |tau_j|", "sum tau_j^2 dt", "max thrust N", "max unmet",
+                            "unmet int", "wall s",
                             "alloc s", "rest s", "rest us/step", "wall/alloc",
                             *STATUS_HEADERS],
                            [[name, run["scenario"], run["seed"],
@@ -253,6 +283,8 @@ def print_valve(report: dict[str, Any]) -> None:
                              run["summary"]["max_abs_joint_tau"],
                              run["summary"]["joint_torque_sq_sum"],
                              run["summary"]["max_abs_thrust_N"],
+                             run["summary"].get("max_unmet", float("nan")),
+                             run["summary"].get("unmet_integral", float("nan")),
                              run["summary"]["wall_time_s"], *time_split(run["summary"]),
                              *status_columns(run["status_counts"])]
                             for name, entry in report["allocators"].items()
@@ -347,6 +379,16 @@ def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[in
                         description="valve runs", progress=progress)
     sweep_wall = perf_counter() - start
     report, series = summarize_valve(tasks, results)
+    # Every further scenario's tables (first seed) as the first one's: the fault and
+    # rate-limit scenarios are read apart, not only in the sweep's one-line rows.
+    first_seed = tasks[0].seed
+    for scenario in dict.fromkeys(task.scenario for task in tasks):
+        if scenario == report["scenario"]:
+            continue
+        chosen = [i for i, task in enumerate(tasks)
+                  if task.scenario == scenario and task.seed == first_seed]
+        report.setdefault("scenarios", {})[scenario] = summarize_valve(
+            [tasks[i] for i in chosen], [results[i] for i in chosen])[0]
     report["pool"] = pool_figures(results, sweep_wall, workers, scheduler, load)
     if plots is not None:
         from .plots import valve_figures
@@ -365,6 +407,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                        overrides=args.overrides, plots=args.plots, workers=args.workers,
                        scheduler=args.scheduler, progress=args.progress)
     print_valve(report)
+    for scenario_report in report.get("scenarios", {}).values():
+        print()
+        print_valve(scenario_report, targets=False)
     for path in report.get("plots", []):
         print(f"wrote {path}")
     return report

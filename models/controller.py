@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from allocation import ActuatorSet, Allocation, Allocator
+from allocation import ActuatorSet, Allocation, Allocator, fault_bounds, rate_limited_bounds
 
 from . import kernels
 from .model import (
@@ -79,6 +79,53 @@ class Controller:
         # step makes its problem from it with the step's A and b only.
         self.actuators = ActuatorSet(cost, lower, upper, ACTUATOR_NAMES)
         self._previous_tau: np.ndarray | None = None
+        # Per-step bounds: a fault the controller was told of (fail()), and slew limits
+        # (control.rate_limit, off by default: then every step uses the box alone).
+        self._fault_lower: np.ndarray | None = None
+        self._fault_upper: np.ndarray | None = None
+        self.alive = np.ones(4, dtype=bool)   # thrusters the controller believes work
+        self.rate: np.ndarray | None = None
+        self.dt = float(p["simulation.plant_step"])
+        if p["control.rate_limit.enabled"]:
+            rates = (p["control.rate_limit.force_rate"], p["control.rate_limit.moment_rate"],
+                     p["control.rate_limit.joint_rate"])
+            for name, value in zip(("force_rate", "moment_rate", "joint_rate"), rates,
+                                   strict=True):
+                if not value > 0:
+                    raise ValueError(f"control.rate_limit.{name} must be > 0 (N/s, N m/s), "
+                                     f"got {value!r}")
+            self.rate = np.array([rates[0]] * 3 + [rates[1]] * 3 + [rates[2]] * 6, dtype=float)
+            self.rate.setflags(write=False)
+
+    def fail(self, fault) -> None:
+        """The controller is told of ``fault`` (:class:`models.plant.Fault`): from the next
+        step its bounds hold a failed joint at its value (:func:`allocation.fault_bounds`)
+        or, for a dead thruster, the vehicle's box becomes the wrench box of the other
+        three (:meth:`ThrusterModel.wrench_box`); :attr:`alive` marks it dead."""
+        lower, upper = self.actuators.lower.copy(), self.actuators.upper.copy()
+        if fault.is_thruster:
+            alive = self.alive.copy()
+            alive[fault.index] = False
+            lower[:6], upper[:6] = ThrusterModel(self.model.params).wrench_box(alive)
+            self.alive = alive
+        else:
+            lower, upper = fault_bounds(self.actuators, {fault.actuator: fault.value},
+                                        lower, upper)
+        self._fault_lower, self._fault_upper = lower, upper
+
+    def bounds(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """This step's ``(lower, upper)``: the box, a told fault's bounds, then the slew
+        limit around the previous command (:func:`allocation.rate_limited_bounds`; a
+        failed joint stays held at its value); ``(None, None)`` for the box alone."""
+        lower, upper = self._fault_lower, self._fault_upper
+        if self.rate is not None and self._previous_tau is not None:
+            lower, upper = rate_limited_bounds(self.actuators, self._previous_tau, self.rate,
+                                               self.dt, lower, upper)
+            if self._fault_lower is not None:
+                held = self._fault_lower == self._fault_upper
+                lower = np.where(held, self._fault_lower, lower)
+                upper = np.where(held, self._fault_upper, upper)
+        return lower, upper
 
     def demand(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
                qdd_d: np.ndarray, time: float | None = None) -> np.ndarray:
@@ -141,7 +188,11 @@ class Controller:
             Whether this step called ``allocate`` (a search) rather than ``reallocate``.
         """
         u = self.demand(q, qd, q_d, qd_d, qdd_d, time)
-        problem = self.actuators.problem(self.data.Gamma.T, u)
+        if self._fault_lower is None and self.rate is None:
+            problem = self.actuators.problem(self.data.Gamma.T, u)
+        else:
+            lower, upper = self.bounds()
+            problem = self.actuators.problem(self.data.Gamma.T, u, lower=lower, upper=upper)
         searched = k % self.search_every == 0
         call = self.allocator.allocate if searched else self.allocator.reallocate
         allocation = call(problem, self._previous_tau)

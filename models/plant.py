@@ -31,6 +31,7 @@ drawn in a fixed order whatever is switched off.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,6 +40,80 @@ from .controller import valve_friction
 from .errors import ConfigurationError, DivergenceError
 from .model import UvmsModel, raise_configuration_error, tool_pose
 from .thrusters import ThrusterModel
+
+THRUSTER_NAMES: tuple[str, ...] = ("T1", "T2", "T3", "T4")
+"""The four tilting thrusters, in ``thrusters.arm_angles_deg`` order (fault names)."""
+JOINT_NAMES: tuple[str, ...] = ("W1", "W2", "W3", "C1", "C2", "C3")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One actuator failing at ``time`` (s): ``[plant.fault]`` (:meth:`from_params`).
+
+    Attributes
+    ----------
+    actuator : str
+        ``"T1".."T4"`` (a thruster, :data:`THRUSTER_NAMES`) or ``"W1".."C3"`` (a joint).
+    time : float
+        s from the start of the run.
+    value : float
+        What the actuator delivers from then on: 0 (dead), or the stuck joint torque (N m).
+    controller_told : bool
+        Whether the controller's per-step bounds change at ``time``.
+    """
+
+    actuator: str
+    time: float
+    value: float = 0.0
+    controller_told: bool = True
+
+    def __post_init__(self) -> None:
+        if self.actuator not in THRUSTER_NAMES + JOINT_NAMES:
+            raise ValueError(f"unknown actuator {self.actuator!r} in the fault; thrusters "
+                             f"{list(THRUSTER_NAMES)}, joints {list(JOINT_NAMES)}")
+        if isinstance(self.time, bool) or not isinstance(self.time, int | float) \
+                or not math.isfinite(self.time):
+            raise ValueError(f"fault time must be a number of seconds, got {self.time!r}")
+        if not math.isfinite(self.value):
+            raise ValueError(f"fault value must be finite, got {self.value!r}")
+        if self.is_thruster and self.value != 0.0:
+            raise ValueError(f"a thruster fault can only be dead (value 0), got "
+                             f"{self.value!r} for {self.actuator}")
+
+    @property
+    def is_thruster(self) -> bool:
+        return self.actuator in THRUSTER_NAMES
+
+    @property
+    def index(self) -> int:
+        """The thruster's index (0..3), or the joint's index in ``tau_r`` (6..11)."""
+        if self.is_thruster:
+            return THRUSTER_NAMES.index(self.actuator)
+        return 6 + JOINT_NAMES.index(self.actuator)
+
+    def check_time(self, duration: float) -> None:
+        """Raise ``ValueError`` unless the fault time lies within the run ``[0, duration]``."""
+        if not 0.0 <= self.time <= duration:
+            raise ValueError(f"fault time {self.time!r} s of {self.actuator} outside the run "
+                             f"[0, {duration:g}] s (plant.fault.time_s)")
+
+    @classmethod
+    def from_params(cls, params) -> Fault | None:
+        """The ``[plant.fault]`` section's fault, None when ``enabled`` is false.
+
+        Raises
+        ------
+        ValueError
+            An unknown actuator or mode, a stuck thruster, a non-finite value.
+        """
+        if not params["plant.fault.enabled"]:
+            return None
+        mode = params["plant.fault.mode"]
+        if mode not in ("dead", "stuck"):
+            raise ValueError(f"plant.fault.mode must be 'dead' or 'stuck', got {mode!r}")
+        value = 0.0 if mode == "dead" else float(params["plant.fault.stuck_value"])
+        return cls(str(params["plant.fault.actuator"]), float(params["plant.fault.time_s"]),
+                   value, bool(params["plant.fault.controller_told"]))
 
 
 class Plant:
@@ -128,6 +203,25 @@ class Plant:
         self._measured_fresh = False
         # After a step: its compiled call's outcome for the new state (see update), or None.
         self._prefetched: float | None = None
+        # A failed joint: (index in tau, value it delivers), see fail().
+        self._joint_fault: tuple[int, float] | None = None
+        self.fault: Fault | None = None
+
+    def fail(self, fault: Fault) -> None:
+        """From now on the actuator of ``fault`` fails: a dead thruster produces nothing
+        (its gain is zero: whatever it is commanded, its thrust is lost), a dead or stuck
+        joint applies 0 or its stuck value whatever the command."""
+        self.fault = fault
+        if fault.is_thruster:
+            params = self.kernel_parameters.copy()
+            params[kernels.P_GAIN + fault.index] = 0.0
+            params.setflags(write=False)
+            self.kernel_parameters = params
+            gain = list(self.thruster_gain)
+            gain[fault.index] = 0.0
+            self.thruster_gain = tuple(gain)
+        else:
+            self._joint_fault = (fault.index, float(fault.value))
 
     @property
     def q(self) -> np.ndarray:
@@ -222,6 +316,10 @@ class Plant:
             ``tau`` not of shape (12,) or ``commands`` not of shape (8,).
         """
         has_commands = commands is not None
+        if self._joint_fault is not None:
+            index, value = self._joint_fault
+            tau = np.array(tau, dtype=float)
+            tau[index] = value
         self._measured_fresh = False
         self._prefetched = None
         try:

@@ -20,11 +20,11 @@ import numpy as np
 from allocation import ActuatorSet, AllocationProblem, Allocator, Status, make_allocator
 
 from .controller import Controller
-from .errors import DivergenceError, ModelError, ParameterError
+from .errors import ModelError, ParameterError
 from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel
 from .paper import PAPER_ALLOCATORS
 from .params import Params, load_params
-from .plant import Plant
+from .plant import Fault, Plant
 from .thrusters import COMMAND_NAMES, ThrusterActuatorModel
 from .trajectory import desired_trajectory
 
@@ -97,6 +97,8 @@ class SimulationResult:
     constraint_violation: np.ndarray
     status_counts: dict[str, int]
     summary: dict[str, Any] = field(default_factory=dict)
+    unmet: np.ndarray | None = None
+    """``b - A tau`` (T, 4) of each allocation: the demand the allocation left unmet."""
 
     actuator_names = ACTUATOR_NAMES
     command_names = COMMAND_NAMES
@@ -247,6 +249,12 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     trajectory = desired_trajectory(nominal, float(duration), dt)
     alloc, label = make_run_allocator(allocator, p, allocator_options)
     controller = Controller(nominal, alloc, max(1, round(period / dt)))
+    fault = Fault.from_params(p)
+    if fault is not None:
+        fault.check_time(float(duration))
+    fault_step = trajectory.time.size
+    if fault is not None:
+        fault_step = int(np.searchsorted(trajectory.time, fault.time - 0.5 * dt))
     plant = Plant(nominal, np.random.default_rng(seed))
     plant.reset(trajectory.q[0])
     thrusters = plant.thrusters
@@ -261,10 +269,20 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     alloc_time, searched_rec, residual_rec = np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T)
     violation, bound_rec = np.zeros(T), np.zeros(T)
     statuses = dict.fromkeys((s.value for s in Status), 0)
+    unmet_rec = np.zeros((T, 4))
+    # With a dead thruster the controller was told of, its vehicle wrench goes to the
+    # other three (their least-norm commands); otherwise the plant's own least-norm map.
+    alive = None
 
     desired, desired_v, desired_a = trajectory.q, trajectory.qd, trajectory.qdd
     for k in range(T):
         t = float(trajectory.time[k])
+        if k == fault_step:
+            plant.fail(fault)
+            if fault.controller_told:
+                controller.fail(fault)
+                if fault.is_thruster:
+                    alive = controller.alive
         plant.update(t)
         q_meas, qd_meas = plant.measure()
         allocation, u, searched = controller.step(k, q_meas, qd_meas, desired[k], desired_v[k],
@@ -282,6 +300,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         searched_rec[k] = searched
         residual_rec[k] = allocation.residual
         bound_rec[k] = allocation.bound_violation
+        unmet_rec[k] = allocation.unmet
         statuses[allocation.status.value] += 1
         # The weights applied at this step: searching allocators report their trace in
         # "weights" and the applied row in "applied_weights".
@@ -294,11 +313,13 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
                 weights_rec = np.full((T, 12), np.nan)
             weights_rec[k] = weights
         violation[k] = plant.data.closure
+        if commands is None and alive is not None:
+            commands = thrusters.commands(tau[:6], alive)
         if k + 1 < T:
             cmd_rec[k] = plant.step(tau, None if commands is None else np.asarray(commands))
             applied_rec[k] = plant.applied
-            _check(plant, desired[k + 1], float(trajectory.time[k + 1]), limit_position,
-                   limit_angle)
+            plant.check(desired[k + 1], float(trajectory.time[k + 1]), limit_position,
+                        limit_angle)
         else:
             cmd_rec[k] = (thrusters.commands(tau[:6]) if commands is None
                           else np.asarray(commands))
@@ -311,30 +332,13 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         valve_measured_deg=np.degrees(measured_rec), u=u_rec, tau=tau_rec,
         tau_applied=applied_rec, thruster_commands=cmd_rec, weights=weights_rec,
         alloc_time=alloc_time, searched=searched_rec, residual=residual_rec,
-        bound_violation=bound_rec, constraint_violation=violation, status_counts=statuses)
+        bound_violation=bound_rec, constraint_violation=violation, status_counts=statuses,
+        unmet=unmet_rec)
     result.summary.update(summarize(result, dt))
     result.summary["duration_s"] = float(duration)
     result.summary["seed"] = int(seed)
     result.summary["wall_time_s"] = perf_counter() - wall_start
     return result
-
-
-def _check(plant: Plant, desired: np.ndarray, time: float, limit_position: float,
-           limit_angle: float) -> None:
-    q, qd = plant.q.tolist(), plant.qd.tolist()
-    if not all(map(math.isfinite, q + qd)):
-        raise DivergenceError(f"run diverged at t = {time:.4f} s: non-finite state "
-                              f"q_u = {q}, q_u' = {qd}")
-    error = [abs(a - b) for a, b in zip(q, desired.tolist(), strict=True)]
-    if max(error[0], error[1]) > limit_position:
-        where = f"(q_u = {[round(v, 5) for v in q]})"
-        raise DivergenceError(f"run diverged at t = {time:.4f} s: position error "
-                              f"{max(error[0], error[1]):.4f} m > {limit_position} m {where}")
-    if max(error[2], error[3]) > limit_angle:
-        where = f"(q_u = {[round(v, 5) for v in q]})"
-        worst = math.degrees(max(error[2], error[3]))
-        raise DivergenceError(f"run diverged at t = {time:.4f} s: angle error {worst:.3f} deg "
-                              f"> {math.degrees(limit_angle):.3f} deg {where}")
 
 
 def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
@@ -369,13 +373,22 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
     status_counts : dict of str to int
         Allocations per status (every :class:`allocation.Status` value, zeros included).
     failed_allocations : int
-        Status FAILED or INFEASIBLE.
+        Allocations that did not meet the demand or failed: status FAILED, INFEASIBLE
+        or SATURATED (SATURATED counted since the saturating allocators came: it
+        promises the bounds kept and the demand not met, as INFEASIBLE does).
+    max_unmet : float
+        Largest ``|b - A tau|`` of any allocation over the run, any row (N, N m): the
+        demand the allocator gave up (0 with every demand met, up to its tolerance).
+    unmet_integral : float
+        ``sum_k sum_rows |b - A tau| dt`` (N s and N m s summed over the four rows of
+        ``u``: x, y, psi, qV), how much and how long the demand went unmet.
     """
     tau = result.tau
     joints = tau[:, JOINT_SLICE]
     error = result.valve_error_deg
     searched = result.alloc_time[result.searched]
     measured_error = result.valve_measured_deg - np.degrees(result.q_u_desired[:, 3])
+    unmet = result.unmet
     return {
         "allocator": result.allocator,
         "max_abs_tau": {name: float(v) for name, v in zip(ACTUATOR_NAMES, np.abs(tau).max(axis=0),
@@ -397,7 +410,11 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
         "max_bound_violation": float(result.bound_violation.max()),
         "status_counts": dict(result.status_counts),
         "failed_allocations": int(result.status_counts["failed"]
-                                  + result.status_counts["infeasible"]),
+                                  + result.status_counts["infeasible"]
+                                  + result.status_counts["saturated"]),
+        "max_unmet": float(np.abs(unmet).max()) if unmet is not None else float("nan"),
+        "unmet_integral": (float(np.abs(unmet).sum() * dt) if unmet is not None
+                           else float("nan")),
         "n_steps": int(result.time.size),
     }
 

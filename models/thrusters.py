@@ -85,22 +85,34 @@ class ThrusterModel:
         k.setflags(write=False)
         self.kernel_constants = k
 
-    def wrench_box(self) -> tuple[np.ndarray, np.ndarray]:
+    def wrench_box(self, alive=None) -> tuple[np.ndarray, np.ndarray]:
         """Outer box of the body wrench over ``|f_i| <= max_thrust``: ``(lower, upper)``, each (6,).
 
         Order ``[Fx, Fy, Fz, Mx, My, Mz]``. For ``Fx``, ``Fy`` the bound is
         ``4 max_thrust sin 45 deg`` = 145.6 N in X configuration [paper]; ``Fz`` is shifted
         by the buoyancy offset. An outer approximation: each component alone is reachable,
-        not every combination.
+        not every combination. ``alive`` (4 bools, default all): the box of the working
+        thrusters only (a dead thruster contributes nothing), e.g. 109.2 N on ``Fx``
+        with three.
         """
         fmax = self.max_thrust
-        reach = fmax * np.concatenate([np.abs(self.horizontal[:2]).sum(axis=1),
-                                       np.abs(self.vertical).sum(axis=1),
-                                       [np.abs(self.horizontal[2]).sum()]])
+        mask = self._alive(alive).astype(float)
+        reach = fmax * np.concatenate([np.abs(self.horizontal[:2]) @ mask,
+                                       np.abs(self.vertical) @ mask,
+                                       [np.abs(self.horizontal[2]) @ mask]])
         lower, upper = -reach, reach.copy()
         lower[2] -= self.buoyancy_offset
         upper[2] -= self.buoyancy_offset
         return lower, upper
+
+    @staticmethod
+    def _alive(alive) -> np.ndarray:
+        if alive is None:
+            return np.ones(4, dtype=bool)
+        mask = np.asarray(alive, dtype=bool)
+        if mask.shape != (4,):
+            raise ValueError(f"alive must be 4 booleans (one per thruster), got {alive!r}")
+        return mask
 
     def wrench(self, commands: np.ndarray) -> np.ndarray:
         """Body wrench ``[Fx, Fy, Fz, Mx, My, Mz]`` (N, N m) of commands, shape (8,) or (T, 8)."""
@@ -113,19 +125,28 @@ class ThrusterModel:
         return np.stack([horizontal[..., 0], horizontal[..., 1], vertical[..., 0],
                          vertical[..., 1], vertical[..., 2], horizontal[..., 2]], axis=-1)
 
-    def commands(self, wrench: np.ndarray) -> np.ndarray:
+    def commands(self, wrench: np.ndarray, alive=None) -> np.ndarray:
         """Least-norm commands for a body wrench, shape (6,) or (T, 6) -> (8,) or (T, 8).
 
         Horizontal and vertical thrust components are each the least-norm solution of
         their three equations; then ``f_i = +-hypot(h_i, v_i)`` with the sign of ``h_i``
         and ``alpha_i = atan(v_i / h_i)`` in ``[-90, 90]`` deg. Limits are not applied
-        (see :meth:`saturate`).
+        (see :meth:`saturate`). ``alive`` (4 bools, default all): the least-norm
+        commands of the working thrusters only, zero on the dead ones (three thrusters
+        of the X still span all six components, each group exactly).
         """
         wrench = np.asarray(wrench, dtype=float)
-        h = wrench[..., [0, 1, 5]] @ self._horizontal_pinv.T
+        mask = self._alive(alive)
+        if mask.all():
+            horizontal_pinv, vertical_pinv = self._horizontal_pinv, self._vertical_pinv
+        else:
+            horizontal_pinv, vertical_pinv = np.zeros((4, 3)), np.zeros((4, 3))
+            horizontal_pinv[mask] = np.linalg.pinv(self.horizontal[:, mask])
+            vertical_pinv[mask] = np.linalg.pinv(self.vertical[:, mask])
+        h = wrench[..., [0, 1, 5]] @ horizontal_pinv.T
         vertical = wrench[..., [2, 3, 4]].copy()
         vertical[..., 0] += self.buoyancy_offset
-        v = vertical @ self._vertical_pinv.T
+        v = vertical @ vertical_pinv.T
         sign = np.where(h < 0.0, -1.0, 1.0)
         return np.concatenate([sign * np.hypot(h, v), np.arctan2(sign * v, sign * h)], axis=-1)
 
