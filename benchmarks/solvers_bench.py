@@ -10,7 +10,7 @@ status (optimal, suboptimal, bounds violated, infeasible, failed), and the relat
 allocator (``tags.exact``) reached with status OPTIMAL on the same problem (over the
 problems that have one; a negative gap means a broken bound; on the ``families`` set,
 whose objectives span many decades, an ``f*`` below the floor makes the gap the
-difference over 1e-12, not a ratio). Two baselines are timed in the same run, each right
+difference over 1e-12, not a ratio). Baselines are timed in the same run, each right
 beside its allocator (before or after it in turn): DAQP's Python API called directly
 (the target of ``qp``) and the bare numpy closed form of the weighted pseudoinverse (the
 target of ``wpi``), with the paper's ``W_fixed`` (:func:`models.paper.w_fixed`) on the
@@ -155,17 +155,24 @@ def run(args: argparse.Namespace) -> dict:
         for repetition in range(args.repeat):
             # Each baseline runs right beside its allocator, first or second in turn, so
             # that neither inherits the caches a heavy solver (IPOPT, HiGHS) just evicted
-            # more often than the other.
+            # more often than the other. qp's two DAQP baselines take turns (one per
+            # repetition, prepared arrays first): the one run second would find DAQP's
+            # code and data in the caches the first just filled.
             for name in [*PAIRS, *(name for name in allocators if name not in PAIRS)]:
                 if name not in allocators:
                     continue
                 paired = PAIRS.get(name, ())
-                if repetition % 2:
+                if len(paired) > 1:
+                    paired = (paired[::-1][repetition % 2],)
+                    first = (repetition // 2 + index) % 2  # before or after, half each
+                else:
+                    first = repetition % 2
+                if first:
                     for baseline in paired:
                         times[baseline][index].append(baselines[baseline]())
                 allocation = allocators[name].allocate(problem)
                 times[name][index].append(allocation.solve_time)
-                if not repetition % 2:
+                if not first:
                     for baseline in paired:
                         times[baseline][index].append(baselines[baseline]())
                 if repetition == 0:

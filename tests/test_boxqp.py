@@ -303,3 +303,11 @@ def test_make_allocation_is_the_dataclass():
     assert made == plain and repr(made) == repr(plain) and type(made) is Allocation
     with pytest.raises(AttributeError):
         made.objective = 3.0
+
+
+def test_compiled_kernels_know_the_certificate_they_were_built_with():
+    # numba's cache does not see changes in the files a cached kernel calls into (the
+    # certificate): the kernels carry a fingerprint of those sources, checked at warm-up.
+    make_allocator("qp")
+    assert boxqp._built_with() == boxqp._SOURCES
+    assert boxqp.ensure_fresh() is False

@@ -11,16 +11,22 @@ Dual Newton (:func:`dual_newton`)
     ``s = A^T y``, is concave, once differentiable and piecewise quadratic in the ``m``
     multipliers alone: its gradient is ``A t(y) - b`` with ``t_i(y) = clip(-s_i / (2 h_i),
     l_i, u_i)`` and its (generalized) Hessian ``-A_F D_F A_F^T`` over the free set ``F``
-    (the actuators not clipped), ``D = diag(1 / (2 h))``. Newton steps with an exact
-    line search along the piecewise-linear directional derivative (its breakpoints are
-    where an actuator reaches or leaves a bound) maximise ``g``: the free set is the
-    active set, every step changes it as far as the line search allows, and on the
-    right one a full step solves the problem. ``tau = t(y)`` keeps the bounds exactly by
-    construction; ``A tau = b`` is met to round-off at the maximiser. The Hessian is
-    solved diagonally scaled (unit diagonal) with a ``1e-12`` regularisation, so that
-    a rank-deficient free set (fewer free actuators than rows, dependent rows) still
-    gives an ascent direction. An unbounded dual (a line search with no maximiser) is a
-    ray ``p`` with ``p^T b > max_box p^T A tau``: the demand is unreachable.
+    (the actuators ``t(y)`` leaves strictly inside their box), ``D = diag(1 / (2 h))``.
+    Every iteration solves the face ``F`` (the others held where ``t(y)`` clips them):
+    the least-norm problem ``min sum h tau_F^2, A_F tau_F = b - A_B tau_B`` by Householder
+    QR of ``(A_F D_F^(1/2))^T`` with unit-norm rows, ``tau_F = D_F^(1/2) Q v`` (no
+    cancellation, however far the tie-break spreads ``h``: computing ``t(y)`` from ``y``
+    loses ``eps |y| / h_i`` to round-off), with column pivoting when a row depends on the
+    others. If that point keeps its bounds and the held actuators' multipliers have the
+    right signs, it is the optimum (an active-set method's stopping test), returned with
+    its multipliers. Otherwise a Newton step towards the face's multipliers, with the
+    exact line search along the piecewise-linear directional derivative (breakpoints
+    where an actuator reaches or leaves a bound), so ``g`` rises every step; on a face
+    whose free columns do not span the rows, a step along the part of the gradient
+    outside their range (the dual rises linearly there), and the multipliers outside it
+    are ``y``'s. An unbounded dual (a line search with no maximiser) is a ray ``p``
+    with ``p^T b > max_box p^T A tau``: the demand is unreachable. Column norms spread
+    over more than three decades are scaled to 1 first (:func:`solve_scaled`).
 
 Least residual (:func:`bounded_least_squares`)
     Stage one of an unreachable demand: ``argmin ||W (A tau - b)||_2`` over the box
@@ -41,16 +47,22 @@ Stage two (:func:`least_residual_two_stage`)
     for the stage-two demand ``A tau_1`` with the true cost
     (:mod:`allocation.qp.certificate`).
 
+:func:`solve_certified` and :func:`least_residual_two_stage` are what ``qp`` calls
+(:mod:`allocation.qp.native`), each with the certificate in the same compiled call.
 Everything here is compiled (numba, ``cache=True``) and loaded by
-:func:`compile_kernels` (which :meth:`allocation.base.Allocator.warm_up` calls through
-:func:`allocation.qp.certificate.compile_kernels` for exact allocators).
+:func:`compile_kernels`, which ``qp``'s :meth:`~allocation.qp.native.FastQP.warm_up`
+calls. Tolerances are arguments, never globals (numba's cache would keep a changed one).
 """
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 from numba import njit
 
+from . import certificate, kkt
 from .kkt import certify_into
 
 _EPS = 2.220446049250313e-16
@@ -69,8 +81,9 @@ UNPROVEN = 0      # something did not check out: leave it to the general path
 # Rows of the float work array of dual_newton (one heap allocation: numba allocates every
 # array, and every view costs reference counting, on the hot path).
 _S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS, _H = 0, 1, 2, 3, 4, 5, 6, 7, 8  # n (2 n: _EV*)
-_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y = range(9, 21)  # m
-_BT = 21  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
+_HH, _LO, _UP, _T = 9, 10, 11, 12  # n: copies of h, lower, upper and t(y) (fewer arguments)
+_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y, _BV = range(13, 26)  # m
+_BT = 26  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
 # Rows of the integer work array.
 _EVC, _ORDER, _FREE, _PERM, _LIVE, _IDX = 0, 1, 2, 3, 4, 5
 
@@ -83,7 +96,7 @@ def _work(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, error_model="numpy")
-def _line_search(W, K, h, lower, upper, psi0, pb):
+def _line_search(W, K, n, psi0, pb):
     """The exact line search of :func:`dual_newton` along ``p`` (``v = A^T p`` in row
     ``_V``, ``s = A^T y`` in row ``_S``): the least ``alpha >= 0`` where ``psi(alpha) =
     p^T grad g(y + alpha p)`` (non-increasing, piecewise linear, ``psi(0) = psi0 > 0``)
@@ -92,20 +105,20 @@ def _line_search(W, K, h, lower, upper, psi0, pb):
     Returns (alpha, psi left at alpha, size of psi's terms, unbounded): ``unbounded``
     when no actuator is free beyond the last breakpoint (then ``alpha`` is that
     breakpoint and psi, evaluated afresh from ``pb = p^T b``, is constant beyond it:
-    positive on a ray, zero up to round-off on a plateau of maximisers)."""
-    n = h.shape[0]
+    positive on a ray, zero up to round-off on a plateau of maximisers). ``h``, the
+    bounds: rows ``_HH``, ``_LO``, ``_UP``."""
     events = 0
     active = 0
     slope = 0.0
     for i in range(n):
         vi = W[_V, i]
-        if vi == 0.0 or lower[i] == upper[i]:
+        if vi == 0.0 or W[_LO, i] == W[_UP, i]:
             continue  # constant along the line (dead actuators never move)
-        two_h = 2.0 * h[i]
+        two_h = 2.0 * W[_HH, i]
         weight = vi * vi / two_h
         si = W[_S, i]
-        at_lower = (-two_h * lower[i] - si) / vi  # alpha where the unclipped t hits a bound
-        at_upper = (-two_h * upper[i] - si) / vi
+        at_lower = (-two_h * W[_LO, i] - si) / vi  # alpha where the unclipped t hits a bound
+        at_upper = (-two_h * W[_UP, i] - si) / vi
         if vi > 0.0:  # the unclipped t decreases: from above upper to below lower
             enter, leave = at_upper, at_lower
         else:
@@ -153,17 +166,17 @@ def _line_search(W, K, h, lower, upper, psi0, pb):
         vi = W[_V, i]
         if vi == 0.0:
             continue
-        if lower[i] == upper[i] or vi > 0.0:
-            end = lower[i]
+        if W[_LO, i] == W[_UP, i] or vi > 0.0:
+            end = W[_LO, i]
         else:
-            end = upper[i]
+            end = W[_UP, i]
         left += vi * end
         size += abs(vi * end)
     return alpha, left, size, True
 
 
 @njit(cache=True, error_model="numpy")
-def _face_solve(A, b, tau, W, K) -> int:
+def _face_solve(A, W, K) -> int:
     """The optimum of the face of free actuators ``K[_FREE]`` (the others held at
     ``tau``): ``min sum h tau_F^2`` subject to ``A_F tau_F = b - A_B tau_B``, by
     Householder QR of ``B^T``, ``B = A_F D_F^(1/2)`` (row ``_ROOT``: ``sqrt(D) =
@@ -180,10 +193,10 @@ def _face_solve(A, b, tau, W, K) -> int:
             k += 1
     # B (m, k) in rows _BT..: row r is row r of A over the free actuators, times root.
     for r in range(m):
-        acc = b[r]
+        acc = W[_BV, r]
         for i in range(n):
             if not K[_FREE, i]:
-                acc -= A[r, i] * tau[i]
+                acc -= A[r, i] * W[_T, i]
         total = 0.0
         for c in range(k):
             i = K[_IDX, c]
@@ -378,7 +391,12 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple
     demand = 0.0
     for r in range(m):
         demand = max(demand, abs(b[r]))
+    for r in range(m):
+        W[_BV, r] = b[r]
     for i in range(n):
+        W[_HH, i] = h[i]
+        W[_LO, i] = lower[i]
+        W[_UP, i] = upper[i]
         W[_DIAG_D, i] = 0.5 / h[i]
         W[_ROOT, i] = np.sqrt(W[_DIAG_D, i])
         live = lower[i] != upper[i]
@@ -399,7 +417,9 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple
             W[_S, i] = acc
             raw = -acc * W[_DIAG_D, i]
             K[_FREE, i] = K[_LIVE, i] and lower[i] < raw and raw < upper[i]
-            tau[i] = min(max(raw, lower[i]), upper[i])
+            value = min(max(raw, lower[i]), upper[i])
+            tau[i] = value
+            W[_T, i] = value
         residual = 0.0
         size = demand
         for r in range(m):
@@ -418,7 +438,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple
             return 1, iterations  # round-off: nothing left to gain (also b = 0, tau = 0)
         accepted = residual <= accept * size
         # The face's own optimum, and whether it is the problem's.
-        rank = _face_solve(A, b, tau, W, K)
+        rank = _face_solve(A, W, K)
         basis = 0
         if rank < m:
             # The face's free columns do not span the rows: its multipliers are unique
@@ -510,7 +530,7 @@ def _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K) -> tuple
             # A slope change below round-off is none (a free actuator along a direction
             # orthogonal to its column must not bend the line search).
             W[_V, i] = acc if abs(acc) > 1e-13 * magnitude else 0.0
-        alpha, left, terms, unbounded = _line_search(W, K, h, lower, upper, psi0, pb)
+        alpha, left, terms, unbounded = _line_search(W, K, n, psi0, pb)
         if unbounded and left > 1e-10 * terms:
             # The ray's point: every actuator v moves on at the bound it goes to (the
             # bounded least squares starts there).
@@ -1079,10 +1099,41 @@ def least_residual_two_stage(A: np.ndarray, b: np.ndarray, weights: np.ndarray,
     return SOLVED, least, worst, residual / scale2 if scale2 > 0.0 else 0.0, objective
 
 
+# numba's cache is keyed on the cached function's own file: a change in a function it calls
+# from another file (the certificate!) would not be seen, and the cached kernel would keep
+# the old one. The sources of those files are fingerprinted into the compiled code here;
+# ensure_fresh compares and, if they changed, recompiles (and rewrites the caches).
+_CALLEES = (kkt, certificate)
+_SOURCES = int(hashlib.sha256(b"".join(Path(module.__file__).read_bytes()
+                                       for module in _CALLEES)).hexdigest()[:15], 16)
+
+
+@njit(cache=True)
+def _built_with() -> int:
+    return _SOURCES
+
+
+def ensure_fresh() -> bool:
+    """Recompile this module's and :mod:`allocation.qp.kkt`'s kernels if their cache was
+    built against other sources of the files they call (numba does not check those);
+    True if it did."""
+    if _built_with() == _SOURCES:
+        return False
+    from numba.core.dispatcher import Dispatcher
+
+    for module in (globals(), vars(kkt)):
+        for value in list(module.values()):
+            if isinstance(value, Dispatcher) and value.py_func.__module__ in (
+                    __name__, kkt.__name__):
+                value.recompile()
+    return True
+
+
 def compile_kernels(residual_tol: float, tie_break: float) -> None:
     """Load (or, on a fresh install, compile) the kernels here now, for the argument types
     of an :class:`~allocation.problem.AllocationProblem` (read-only arrays): a reachable
-    and an unreachable demand on a small problem."""
+    and an unreachable demand on a small problem, after :func:`ensure_fresh`."""
+    ensure_fresh()
     def frozen(*values):
         array = np.array(values, dtype=float)
         array.setflags(write=False)

@@ -36,6 +36,7 @@ from .boxqp import (
     CONVERGED,
     SOLVED,
     compile_kernels,
+    ensure_fresh,
     entry_point,
     least_residual_two_stage,
     solve_certified,
@@ -137,19 +138,19 @@ class FastQP(Allocator):
             code, iterations, residual, _, objective = kernel(
                 problem.A, problem.b, actuators.cost, problem.lower, problem.upper, tau,
                 RESIDUAL_TOL, TIE_BREAK_WEIGHT)
+            if code == CERTIFIED:
+                info = {"solver": "qp", "path": "boxqp", "iterations": iterations}
+                return make_allocation(tau, Status.OPTIMAL, objective, residual, 0.0,
+                                       perf_counter() - start, info, problem)
+            outcome = None
+            if code != CONVERGED and problem.demand_policy == "least_residual":
+                outcome = self._two_stage(problem, tau)
         except Exception:  # the base class's path runs it again and reports it
             return self._timed(self._solve, problem, warm_start, start)
-        if code == CERTIFIED:
-            return make_allocation(tau, Status.OPTIMAL, objective, residual, 0.0,
-                                   perf_counter() - start,
-                                   {"solver": "qp", "path": "boxqp", "iterations": iterations},
-                                   problem)
-        if code != CONVERGED and problem.demand_policy == "least_residual":
-            outcome = self._two_stage(problem, tau)
-            if outcome is not None:  # proven INFEASIBLE, inside the bounds exactly
-                return make_allocation(outcome.tau, Status.INFEASIBLE, outcome.objective,
-                                       outcome.residual, 0.0, perf_counter() - start,
-                                       outcome.info, problem)
+        if outcome is not None:  # proven INFEASIBLE, inside the bounds exactly
+            return make_allocation(outcome.tau, Status.INFEASIBLE, outcome.objective,
+                                   outcome.residual, 0.0, perf_counter() - start,
+                                   outcome.info, problem)
         return self._timed(self._solve_daqp, problem, warm_start, start)
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
@@ -161,6 +162,7 @@ class FastQP(Allocator):
         if kernel is None or type(problem) is not AllocationProblem:
             kernel = solve_certified
             if type(problem) is AllocationProblem:  # every array C-ordered, read-only
+                ensure_fresh()
                 _KERNEL[0] = entry_point(solve_certified, *args)
         code, iterations, residual, tolerance, objective = kernel(*args)
         if code == CERTIFIED:
@@ -191,6 +193,7 @@ class FastQP(Allocator):
         if kernel is None or type(problem) is not AllocationProblem:
             kernel = least_residual_two_stage
             if type(problem) is AllocationProblem:
+                ensure_fresh()
                 _KERNEL[1] = entry_point(least_residual_two_stage, *args)
         code, least, residual, _, objective = kernel(*args)
         if code != SOLVED:
