@@ -324,7 +324,7 @@ def test_same_seed_same_results_one_worker_process_pool_and_dask():
 
 def test_a_diverged_loop_is_reported_not_dropped(tmp_path, capsys):
     # An angle limit of 1e-5 deg: every run diverges at once.
-    code = main(["study", "--runs", "2", *TINY, "--allocators", "fixed,qp", "--workers", "1",
+    code = main(["study", "--runs", "2", *TINY, "--allocators", "fixed,taguchi", "--workers", "1",
                  "--set", "simulation.diverged_angle_deg=1e-5",
                  "--json", str(tmp_path / "d.json"), "--csv", str(tmp_path / "d.csv")])
     out, err = capsys.readouterr()
@@ -334,11 +334,11 @@ def test_a_diverged_loop_is_reported_not_dropped(tmp_path, capsys):
     for run in report["runs"].values():
         assert run["diverged"] and "run diverged at t = " in run["divergence"]
         assert run["summary"] is None and run["values"]
-    done = report["claims"]["completes | qp"]
+    done = report["claims"]["completes | taguchi"]
     assert (done["n"], done["holds"], done["diverged"]) == (2, 0, 2)
-    pair = report["claims"]["table9.W1 | qp"]
+    pair = report["claims"]["table9.W1 | taguchi"]
     assert (pair["n"], pair["diverged"], pair["diverged_fixed"]) == (0, 2, 2)
-    assert "diverged runs: fixed 2, qp 2" in out
+    assert "diverged runs: fixed 2, taguchi 2" in out
     assert "closed loop completes (no divergence)" in out and "0.0 %" in out
     assert (tmp_path / "d.csv").read_text().count("divergence") >= 1
 
