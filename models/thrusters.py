@@ -72,6 +72,7 @@ class ThrusterModel:
         self._hp = tuple(map(tuple, self._horizontal_pinv.tolist()))
         self._vp = tuple(map(tuple, self._vertical_pinv.tolist()))
         self._sb, self._cb = tuple(sb.tolist()), tuple(cb.tolist())
+        self._fault_pinv: dict[tuple[bool, ...], tuple[np.ndarray, np.ndarray]] = {}
         k = np.zeros(kernels.T_SIZE)
         k[kernels.T_HPINV:kernels.T_HPINV + 12] = self._horizontal_pinv.ravel()
         k[kernels.T_VPINV:kernels.T_VPINV + 12] = self._vertical_pinv.ravel()
@@ -140,9 +141,14 @@ class ThrusterModel:
         if mask.all():
             horizontal_pinv, vertical_pinv = self._horizontal_pinv, self._vertical_pinv
         else:
-            horizontal_pinv, vertical_pinv = np.zeros((4, 3)), np.zeros((4, 3))
-            horizontal_pinv[mask] = np.linalg.pinv(self.horizontal[:, mask])
-            vertical_pinv[mask] = np.linalg.pinv(self.vertical[:, mask])
+            key = tuple(mask.tolist())
+            cached = self._fault_pinv.get(key)
+            if cached is None:   # once per set of working thrusters (a fault), not per step
+                cached = (np.zeros((4, 3)), np.zeros((4, 3)))
+                cached[0][mask] = np.linalg.pinv(self.horizontal[:, mask])
+                cached[1][mask] = np.linalg.pinv(self.vertical[:, mask])
+                self._fault_pinv[key] = cached
+            horizontal_pinv, vertical_pinv = cached
         h = wrench[..., [0, 1, 5]] @ horizontal_pinv.T
         vertical = wrench[..., [2, 3, 4]].copy()
         vertical[..., 0] += self.buoyancy_offset
