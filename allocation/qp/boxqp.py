@@ -82,8 +82,9 @@ UNPROVEN = 0      # something did not check out: leave it to the general path
 # array, and every view costs reference counting, on the hot path).
 _S, _V, _ROOT, _DIAG_D, _XF, _Z, _EVA, _EVS, _H = 0, 1, 2, 3, 4, 5, 6, 7, 8  # n (2 n: _EV*)
 _HH, _LO, _UP, _T = 9, 10, 11, 12  # n: copies of h, lower, upper and t(y) (fewer arguments)
-_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y, _BV = range(13, 26)  # m
-_BT = 26  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
+_NORM = 13  # n: column norms (solve_scaled)
+_GRAD, _RHS, _Q, _P, _U, _YF, _BETA, _RDIAG, _RNORM, _VT, _WT, _Y, _BV = range(14, 27)  # m
+_BT = 27  # then m rows of B (n columns), m rows of the range basis U (m columns), 2 more
 # Rows of the integer work array.
 _EVC, _ORDER, _FREE, _PERM, _LIVE, _IDX = 0, 1, 2, 3, 4, 5
 
@@ -557,14 +558,28 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
     round-off in ``y``); ``tau`` is mapped back and clipped to the original bounds.
     ``W``, ``K``: work arrays of :func:`_work`."""
     m, n = A.shape
-    norm = np.empty(n)
+    norm = W[_NORM, :n]
     smallest = np.inf
     largest = 0.0
+    plain = True  # squared norms compared (no square root unless scaling)
     for i in range(n):
         acc = 0.0
         for r in range(m):
             acc += A[r, i] * A[r, i]
-        if not (acc > 1e-300 and acc < 1e300):  # zero, or beyond a plain sum of squares
+        if acc != 0.0 and not (acc > 1e-300 and acc < 1e300):  # beyond a plain sum
+            plain = False
+        norm[i] = acc
+        if acc > 0.0:
+            smallest = min(smallest, acc)
+            largest = max(largest, acc)
+    if plain and not largest > 1e6 * smallest:
+        return _dual_newton(A, b, h, lower, upper, y, tau, max_iter, accept, W, K)
+    smallest = np.inf
+    largest = 0.0
+    for i in range(n):
+        if plain:
+            norm[i] = np.sqrt(norm[i])
+        else:
             top = 0.0
             for r in range(m):
                 top = max(top, abs(A[r, i]))
@@ -573,8 +588,6 @@ def solve_scaled(A: np.ndarray, b: np.ndarray, h: np.ndarray, lower: np.ndarray,
                 for r in range(m):
                     acc += (A[r, i] / top) ** 2
             norm[i] = top * np.sqrt(acc)
-        else:
-            norm[i] = np.sqrt(acc)
         if norm[i] > 0.0:
             smallest = min(smallest, norm[i])
             largest = max(largest, norm[i])
