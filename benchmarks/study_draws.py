@@ -231,9 +231,11 @@ def _check_extremes(ranges: Ranges, nominal, scenario: str, duration: float | No
                     nominal.with_overrides(_extreme(ranges, nominal, side, [key]))
                 except ParameterError as exc:
                     low, high = (_extreme(ranges, nominal, s, [key])[key] for s in (-1.0, 1.0))
+                    why = str(exc)
+                    why = why[why.index("key '"):] if "key '" in why else why  # no source
                     raise _error(ranges.source,
                                  f"the range of {key} ({_show(low)} .. {_show(high)} in scenario "
-                                 f"{scenario}) leaves it invalid: {exc}") from None
+                                 f"{scenario}) leaves it invalid: {why}") from None
             raise
         if duration is not None:
             _check_turn(ranges, nominal, extreme, duration)

@@ -91,7 +91,8 @@ def test_shipped_file_accounts_for_every_parameter_with_a_reason():
     ('[ranges."vehicle.mas"]\nrelative = 0.2\nreason = "x"',
      "unknown parameter 'vehicle.mas' (did you mean 'vehicle.mass'?)"),
     ('[ranges."vehicle.mass"]\nrelative = 1.0\nreason = "x"',
-     "the range of vehicle.mass (0 .. 80 in scenario paper) leaves it invalid"),
+     "the range of vehicle.mass (0 .. 80 in scenario paper) leaves it invalid: key "
+     "'vehicle.mass' must be > 0, got 0.0"),
     ('[ranges."links.mass"]\nrelative = 1.5\nreason = "x"', "the range of links.mass"),
     ('[ranges."geometry.grasp_radius"]\nabsolute = 0.1\nreason = "x"',
      "key 'geometry.grasp_radius' must be > 0"),
