@@ -3,9 +3,10 @@
 In numpy the dozen small vector operations of the check cost more than DAQP's whole
 solve on the UVMS problem; compiled they cost a fraction of a microsecond.
 :func:`without_free_slopes` is :func:`allocation.qp.certificate.without_free_slopes`
-written without temporary arrays (the same operations in the same order, so the same
-result to the last bit: a test compares them), 10x cheaper, since numba allocates every
-temporary on the heap.
+written without temporary arrays (numba allocates every temporary on the heap) and with
+a normal instead of a subnormal floor of the activity width: the same operations in the
+same order, the same result to the last bit but for efforts below 1e-281 (a test compares
+them), 10x cheaper.
 """
 
 from __future__ import annotations
@@ -39,7 +40,12 @@ def _without_free_slopes(A, cost, tau, lower, upper, y, active_tol, work) -> np.
     for i in range(n):
         if cost[i] != 0.0 or rank == m:
             continue
-        width = active_tol * max(abs(tau[i]), 1e-300)
+        # The certificate's floor is 1e-300, whose width (1e-309) is subnormal: every
+        # operation on it takes a microcode assist (about 20 ns each on x86, the most of
+        # this function's time on the UVMS problem, where zero columns sit at 0). 1e-290
+        # decides the same but for |tau_i| or a bound below 1e-281; either way the result
+        # is only a candidate of multipliers, which the duality gap proves or not.
+        width = active_tol * max(abs(tau[i]), 1e-290)
         if not (tau[i] > lower[i] + width and tau[i] < upper[i] - width):
             continue
         total = 0.0

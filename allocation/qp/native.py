@@ -119,6 +119,8 @@ class FastQP(Allocator):
         self.settings = solver_settings("daqp") | settings
         self._workspaces: dict[tuple[int, int], _Workspace] = {}
         self._rescue = None
+        # Whether a subclass validates its configuration (the base class's hook is empty).
+        self._validates = type(self)._validate is not Allocator._validate
 
     def allocate(self, problem: AllocationProblem,
                  warm_start: np.ndarray | None = None) -> Allocation:
@@ -131,7 +133,8 @@ class FastQP(Allocator):
         kernel = _KERNEL[0]
         if kernel is None or warm_start is not None or type(problem) is not AllocationProblem:
             return self._timed(self._solve, problem, warm_start)
-        self._validate(problem)
+        if self._validates:
+            self._validate(problem)
         actuators = problem.actuators
         tau = np.empty(actuators.n)
         try:
