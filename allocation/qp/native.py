@@ -88,15 +88,17 @@ class FastQP(Allocator):
     (module docs); ``info["path"]`` says which answered (``"boxqp"``, ``"daqp.Model"``,
     ``"daqp.solve"``, ``"scaled"``, ``"qp:clarabel after daqp was not certified"``).
 
-    DAQP keeps one ``daqp.Model`` workspace per problem shape ``(n, m)``, the interface
-    DAQP recommends for real-time use: set up once, then per call only ``A`` and the
-    bounds are updated (and ``H`` when the cost changes). Each update passes a fresh
-    (empty) working set, but the workspace still keeps state between calls (the
+    The compiled method keeps no state between calls (the same problem gives the same
+    ``tau`` bit for bit) and starts every call from zero multipliers; ``warm_start`` is
+    ignored. DAQP keeps one ``daqp.Model`` workspace per problem shape ``(n, m)``, the
+    interface DAQP recommends for real-time use: set up once, then per call only ``A``
+    and the bounds are updated (and ``H`` when the cost changes). Each update passes a
+    fresh (empty) working set, but the workspace still keeps state between calls (the
     iteration counts of one problem solved twice differ; its ``tau`` agrees to round-off
-    only, up to 2.4e-10 of the largest entry seen), so results are repeatable to
+    only, up to 2.4e-10 of the largest entry seen), so its results are repeatable to
     round-off, not bit for bit. A warm start from the previous call's active set has
     returned a non-optimal point flagged optimal (see ``tests``): no result is taken on
-    a solver's word, the duality-gap certificate decides, and ``warm_start`` is ignored.
+    a solver's word, the duality-gap certificate decides.
     If the workspace solve fails, a fresh ``daqp.solve`` and then
     :func:`~allocation.qp.formulation.recover` follow; if DAQP still fails on a
     reachable demand (it has been seen to report a degenerate feasible problem
@@ -105,7 +107,8 @@ class FastQP(Allocator):
     Parameters
     ----------
     **settings
-        DAQP settings (``primal_tol``, ``iter_limit``, ...), for the DAQP path.
+        DAQP settings (``primal_tol``, ``iter_limit``, ...), for the DAQP path behind
+        the compiled method.
     """
 
     name = "qp"
