@@ -388,7 +388,7 @@ class AllocationProblem:
         if new_b.shape != self.b.shape:
             raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
         if A is not None or b is not None:
-            _check_finite(new_A, new_b)
+            _check_finite(None if A is None else new_A, None if b is None else new_b)
         problem = _new(AllocationProblem)
         _set_policy(problem, self.demand_policy)
         _set_weights(problem, self.demand_weights)
@@ -456,10 +456,17 @@ def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
     return policy, weights
 
 
-def _check_finite(A: np.ndarray, b: np.ndarray) -> None:
-    # NaN and inf propagate into a sum of squares (one BLAS call each, cheaper than a
+def _check_finite(A: np.ndarray | None, b: np.ndarray | None) -> None:
+    # NaN and inf propagate into a sum of squares (one BLAS dot each, cheaper than a
     # reduction); finite entries whose squares overflow only cost the detailed check.
-    if not math.isfinite(np.vdot(A, A) + np.vdot(b, b)):
+    # None: an array validated already (updated() checks only what it was given).
+    total = 0.0
+    if A is not None:
+        flat = A.ravel()
+        total += flat.dot(flat)
+    if b is not None:
+        total += b.dot(b)
+    if not math.isfinite(total):
         for name, array in (("A", A), ("b", b)):
-            if not np.isfinite(array).all():
+            if array is not None and not np.isfinite(array).all():
                 raise ValueError(f"{name} must be finite (found NaN or inf)")
