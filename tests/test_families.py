@@ -129,7 +129,9 @@ CAMPAIGN_COUNT = int(os.environ.get("UVMS_CAMPAIGN_COUNT", "10000"))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [*EXACT, "wpi", "taguchi"])
+@pytest.mark.parametrize("name", [*EXACT, "wpi", "taguchi",
+                                  *(n for n in ("cgi", "wls", "fxp", "dir")
+                                    if n in available_allocators())])
 def test_campaign_meets_the_targets(name):
     report = campaign(lambda: make_allocator(name), CAMPAIGN_COUNT, seed=1)
     print("\n" + report.describe(limit=20))
@@ -137,6 +139,7 @@ def test_campaign_meets_the_targets(name):
     assert report.exceptions == 0, detail
     assert report.count("non_finite") == 0, detail
     assert report.count("malformed") == 0, detail
+    assert sum(report.categories.values()) == 0, detail  # no broken promise of any kind
     if make_allocator(name).tags.exact:
         assert report.count("untrue_optimal") == 0, detail
         assert report.count("infeasible_on_reachable") == 0, detail

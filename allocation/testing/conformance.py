@@ -227,7 +227,7 @@ def result_violations(case: Case, result: Allocation, tags: AllocatorTags) -> li
       return INFEASIBLE when :func:`least_residual` meets the demand;
     * SATURATED: bounds kept and demand not met (one that meets it is SUBOPTIMAL);
       never from an exact allocator (its unreachable answer is INFEASIBLE);
-    * INFEASIBLE, besides, by the problem's demand policy
+    * INFEASIBLE, besides, from an exact allocator, by the problem's demand policy
       (:attr:`~allocation.problem.AllocationProblem.demand_policy`): with
       ``demand_weights`` the least residual is the least weighted one; with
       ``"direction"``, ``A tau = alpha b`` with ``alpha`` in ``[0, 1)`` and
@@ -400,13 +400,15 @@ def _infeasible_violations(case: Case, tau, tags, kept, violation) -> list[Viola
         if not verdict.proven:
             out.append(Violation("untrue_infeasible", f"INFEASIBLE but tau is not the least "
                                  f"cost of the demand it reaches: {verdict.describe()}"))
-    if p.demand_policy == "direction" and tags.respects_bounds and _ray_attainable(p):
+    if p.demand_policy == "direction" and tags.exact and _ray_attainable(p):
         out.extend(_direction_violations(p, tau))
         if case.reachable:
             out.append(Violation("infeasible_on_reachable", "INFEASIBLE (direction) on a "
                                  "demand reachable by construction"))
         return out
-    weighted = _row_weighted(p)
+    # The demand policy is the exact allocators' promise; a bound-blind method's
+    # INFEASIBLE (b outside the range of A) is its plain least squares.
+    weighted = _row_weighted(p) if tags.exact else p
     norm = float(np.linalg.norm(weighted.A @ tau - weighted.b))
     if tags.respects_bounds:
         best = least_residual(p)
