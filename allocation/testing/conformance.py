@@ -385,7 +385,10 @@ def _direction_violations(p: AllocationProblem, tau: np.ndarray) -> list[Violati
                              f"parallel to b (off by {_residual(target, tau):.3g})"))
     larger = p.with_demand(min(1.0, max(alpha, 0.0) + 1e-6) * p.b)
     best = least_residual(larger)
-    if _residual(larger, best) <= demand_tolerance(larger, best):
+    # Reachable means reached to round-off: where the ray leaves the attainable set at
+    # a shallow angle, a multiple just past the edge misses by less than the demand
+    # tolerance (seen: 4.6e-8 against 7.8e-8) without being reachable.
+    if _residual(larger, best) <= 1e-3 * demand_tolerance(larger, best):
         out.append(Violation("untrue_infeasible", f"INFEASIBLE (direction) at scale "
                              f"{alpha:.9g}, but {min(1.0, alpha + 1e-6):.9g} b is reachable"))
     return out
