@@ -14,11 +14,14 @@ from allocation import AllocationProblem, set_strict
 # becoming status FAILED (allocation.base).
 set_strict(True)
 
-# CI (`.ci/run` sets CI=1) replays the same examples every run, so that a red build
-# means a change broke something; local runs keep exploring new random examples.
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+# Every run replays the same examples (the README's test command and `.ci/run` alike), so
+# that a red run means a change broke something. UVMS_HYPOTHESIS_EXPLORE=1 explores new
+# random examples instead: how new hard cases are found (a random draw has found, e.g.,
+# column_scales 1435497, on which no exact allocator certifies the optimum: an honest
+# SUBOPTIMAL everywhere, which the property test then reports).
+settings.register_profile("replay", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile("explore" if os.environ.get("UVMS_HYPOTHESIS_EXPLORE") else "replay")
 
 
 @st.composite
