@@ -63,6 +63,30 @@ def validate_saturate(saturate) -> str | None:
     return saturate
 
 
+def fixed_weights(weights) -> np.ndarray | None:
+    """An allocator's ``weights`` option: None (the problem's own, :func:`weights_for`) or
+    a positive finite ``(n,)`` array (:func:`validate_weights`). ValueError otherwise."""
+    if weights is None:
+        return None
+    array = validate_weights(weights, np.size(weights))
+    if array.ndim != 1:
+        raise ValueError(f"weights must be one-dimensional, got shape {array.shape}")
+    return array
+
+
+def weights_for(weights: np.ndarray | None,
+                problem: AllocationProblem | ActuatorSet) -> np.ndarray:
+    """The diagonal weights used on ``problem``: the fixed ``weights`` (ValueError when
+    their length is not the problem's ``n``), else its actuator set's ``tie_break_cost``."""
+    actuators = problem.actuators if isinstance(problem, AllocationProblem) else problem
+    if weights is not None:
+        if weights.shape != (actuators.n,):
+            raise ValueError(f"weights have {weights.size} entries, problem has "
+                             f"{actuators.n} actuators")
+        return weights
+    return actuators.tie_break_cost
+
+
 def weighted_pseudoinverse(A: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Closed-form weighted pseudoinverse solution, batched over weight vectors.
 
@@ -184,9 +208,7 @@ class WeightedPseudoinverse(Allocator):
     tags = AllocatorTags(respects_bounds=False)
 
     def __init__(self, weights=None, saturate: str | None = None) -> None:
-        self.weights = None if weights is None else validate_weights(weights, np.size(weights))
-        if self.weights is not None and self.weights.ndim != 1:
-            raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
+        self.weights = fixed_weights(weights)
         self.saturate = validate_saturate(saturate)
         if self.saturate is not None:  # per instance: this one keeps the bounds
             self.tags = AllocatorTags(respects_bounds=True)
@@ -199,13 +221,7 @@ class WeightedPseudoinverse(Allocator):
         ValueError
             If fixed ``weights`` were given with another length than the problem's ``n``.
         """
-        actuators = problem.actuators if isinstance(problem, AllocationProblem) else problem
-        if self.weights is not None:
-            if self.weights.shape != (actuators.n,):
-                raise ValueError(f"weights have {self.weights.size} entries, problem has "
-                                 f"{actuators.n} actuators")
-            return self.weights
-        return actuators.tie_break_cost
+        return weights_for(self.weights, problem)
 
     def _validate(self, problem: AllocationProblem) -> None:
         self.weights_for(problem)

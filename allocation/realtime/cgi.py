@@ -252,20 +252,11 @@ class CascadedGeneralizedInverse(Allocator):
     tags = AllocatorTags(exact=False, respects_bounds=True)
 
     def __init__(self, weights=None) -> None:
-        self.weights = None if weights is None else \
-            _wpi.validate_weights(weights, np.size(weights))
-        if self.weights is not None and self.weights.ndim != 1:
-            raise ValueError(f"weights must be one-dimensional, got shape {self.weights.shape}")
+        self.weights = _wpi.fixed_weights(weights)
 
     def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
         """The weights used on ``problem`` (ValueError if fixed ``weights`` do not fit)."""
-        actuators = problem.actuators if isinstance(problem, AllocationProblem) else problem
-        if self.weights is not None:
-            if self.weights.shape != (actuators.n,):
-                raise ValueError(f"weights have {self.weights.size} entries, problem has "
-                                 f"{actuators.n} actuators")
-            return self.weights
-        return actuators.tie_break_cost
+        return _wpi.weights_for(self.weights, problem)
 
     def _validate(self, problem: AllocationProblem) -> None:
         self.weights_for(problem)
