@@ -59,7 +59,8 @@ D_LAMBDA = 58   # (10, 4)
 D_K = 98        # (22, 4)
 D_M = 186       # (4, 4)
 D_D = 202       # (4, 4)
-D_SIZE = 218
+D_SCALED = 218  # (2, 22, 4) scratch of dynamics: K scaled by sqrt(mass), by sqrt(drag)
+D_SIZE = 394
 
 # -- layout of the plant's state buffer ---------------------------------------------------
 S_Q = 0           # (4,) q_u
@@ -236,18 +237,23 @@ def _kinematics(k, d, x, y, psi, qV):
 
 @njit(**_KW)
 def _dynamics(k, d):
-    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components."""
+    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components, as
+    sums of ``(K_ri sqrt(m_r)) (K_rj sqrt(m_r))`` (the scaled rows computed once)."""
+    for row in range(22):
+        ms = k[C_MASS_SQRT + row]
+        ds = k[C_DRAG_SQRT + row]
+        for i in range(4):
+            ki = d[D_K + 4 * row + i]
+            d[D_SCALED + 4 * row + i] = ki * ms
+            d[D_SCALED + 88 + 4 * row + i] = ki * ds
     for i in range(4):
         for j in range(i, 4):
             m = 0.0
             b = 0.0
             for row in range(22):
-                ki = d[D_K + 4 * row + i]
-                kj = d[D_K + 4 * row + j]
-                ms = k[C_MASS_SQRT + row]
-                ds = k[C_DRAG_SQRT + row]
-                m += (ki * ms) * (kj * ms)
-                b += (ki * ds) * (kj * ds)
+                r = D_SCALED + 4 * row
+                m += d[r + i] * d[r + j]
+                b += d[r + 88 + i] * d[r + 88 + j]
             d[D_M + 4 * i + j] = m
             d[D_M + 4 * j + i] = m
             d[D_D + 4 * i + j] = b
@@ -274,17 +280,8 @@ def dynamics(k, d):
 
 
 @njit(**_KW)
-def demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
-    """The controller's step on the nominal model: kinematics and dynamics at the
-    measured ``q`` into ``d``, then ``u = M_u (q''_d + K_D e' + K_P e) + D_u q' (+ f_V)``.
-
-    Returns the closure residual or a negative code (``BAD_SHAPE`` for inputs that are
-    not of length 4).
-    """
-    if (k.shape[0] != C_SIZE or d.shape[0] != D_SIZE or q.shape[0] != 4 or qd.shape[0] != 4
-            or q_d.shape[0] != 4 or qd_d.shape[0] != 4 or qdd_d.shape[0] != 4
-            or kp.shape[0] != 4 or kd.shape[0] != 4 or u.shape[0] != 4):
-        return BAD_SHAPE
+def _demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
+    """:func:`demand` without the shape checks (the closed-loop step calls it on slices)."""
     closure = _kinematics(k, d, q[0], q[1], q[2], q[3])
     if closure < 0.0:
         return closure
@@ -303,6 +300,21 @@ def demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
         v = qd[3]
         u[3] += k[C_VALVE_COULOMB] * math.tanh(v / k[C_VALVE_STRIBECK]) + k[C_VALVE_VISCOUS] * v
     return closure
+
+
+@njit(**_KW)
+def demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
+    """The controller's step on the nominal model: kinematics and dynamics at the
+    measured ``q`` into ``d``, then ``u = M_u (q''_d + K_D e' + K_P e) + D_u q' (+ f_V)``.
+
+    Returns the closure residual or a negative code (``BAD_SHAPE`` for inputs that are
+    not of length 4).
+    """
+    if (k.shape[0] != C_SIZE or d.shape[0] != D_SIZE or q.shape[0] != 4 or qd.shape[0] != 4
+            or q_d.shape[0] != 4 or qd_d.shape[0] != 4 or qdd_d.shape[0] != 4
+            or kp.shape[0] != 4 or kd.shape[0] != 4 or u.shape[0] != 4):
+        return BAD_SHAPE
+    return _demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u)
 
 
 @njit(**_KW)
@@ -545,12 +557,8 @@ def plant_advance(k, nominal, p, d, state, tau, commands, has_commands):
 
 
 @njit(**_KW)
-def plant_check(state, desired, limit_position, limit_angle):
-    """Divergence test of the plant's state against ``desired`` (4,): 0 fine, 1 not
-    finite, 2 a position error above ``limit_position`` (m), 3 an angle error above
-    ``limit_angle`` (rad), -1 a wrong shape (models.plant.reference_check)."""
-    if state.shape[0] != S_SIZE or desired.shape[0] != 4:
-        return -1
+def _check(state, desired, limit_position, limit_angle):
+    """:func:`plant_check` without the shape checks."""
     for i in range(8):
         if not math.isfinite(state[S_Q + i]):  # q_u then q_u' (adjacent)
             return 1
@@ -558,6 +566,139 @@ def plant_check(state, desired, limit_position, limit_angle):
         return 2
     if max(abs(state[S_Q + 2] - desired[2]), abs(state[S_Q + 3] - desired[3])) > limit_angle:
         return 3
+    return 0
+
+
+@njit(**_KW)
+def plant_check(state, desired, limit_position, limit_angle):
+    """Divergence test of the plant's state against ``desired`` (4,): 0 fine, 1 not
+    finite, 2 a position error above ``limit_position`` (m), 3 an angle error above
+    ``limit_angle`` (rad), -1 a wrong shape (models.plant.reference_check)."""
+    if state.shape[0] != S_SIZE or desired.shape[0] != 4:
+        return -1
+    return _check(state, desired, limit_position, limit_angle)
+
+
+# -- the closed loop's step (models.simulation.simulate) ----------------------------------
+# Layout of a run's record: one row per control step, the series of SimulationResult.
+R_Q = 0             # (4,) the plant's q_u
+R_QD = 4            # (4,) q_u'
+R_Q_ALL = 8         # (10,) the plant's q_all
+R_MEASURED = 18     # the controller's valve angle
+R_U = 19            # (4,) the demand
+R_TAU = 23          # (12,) the allocation
+R_APPLIED = 35      # (12,) what reached the plant
+R_COMMANDS = 47     # (8,) thruster commands
+R_ALLOC_TIME = 55   # s, the allocator call
+R_RESIDUAL = 56     # the allocation's max |A tau - b|
+R_BOUND = 57        # its bound violation
+R_UNMET = 58        # (4,) b - A tau
+R_CLOSURE = 62      # the plant's closure residual
+R_SIZE = 63
+
+# Layout of the loop's work array: the next problem's A and b, the closures, settings.
+W_U = 0                 # (4,) the controller's demand u of the next step: b
+W_A = 4                 # (4, 12) row-major, Gamma^T of the controller's model: A
+W_CLOSURE = 52          # the plant's closure at its current state
+W_DEMAND_CLOSURE = 53   # the controller's (nominal model at the measured q_u)
+W_LIMIT_POSITION = 54   # m, simulation.diverged_position
+W_LIMIT_ANGLE = 55      # rad
+W_FEEDFORWARD = 56      # 1.0: the valve friction feed-forward on
+W_JOINT_FAULT = 57      # index in tau of a failed joint, -1 for none
+W_JOINT_VALUE = 58      # what it delivers (N m)
+W_KP = 59               # (4,)
+W_KD = 63               # (4,)
+W_SIZE = 67
+
+# Return codes of loop_step (0: the next step's A and b are in the work array).
+LOOP_LAST = 1.0             # the last row: recorded, nothing advanced
+LOOP_BAD_SHAPE = -30.0      # nothing recorded or advanced
+LOOP_SOLVE_FALLBACK = -31.0  # recorded; M_u + h D_lin not positive definite: see _step
+LOOP_DIVERGED = -32.0       # advanced; plant_check refused the new state
+LOOP_PLANT_REFUSED = -33.0  # advanced; the plant's kinematics refused it (W_CLOSURE)
+LOOP_DEMAND_REFUSED = -34.0  # advanced; the controller's kinematics refused the measure
+
+
+@njit(**_KW)
+def loop_step(k, nominal, p, d, state, dc, work, path, record, step, tau, commands,
+              has_commands, alloc_time, residual, bound):
+    """One control step of the closed loop after its allocation: what
+    ``models.simulation.simulate`` did in Python around ``allocate``, in one call.
+
+    Records row ``step`` of ``record`` (``R_*``: the plant's state and configuration,
+    the measure, the demand ``work[W_U:]``, ``tau``, ``b - A tau``, ``alloc_time``,
+    ``residual``, ``bound``, the plant's closure ``work[W_CLOSURE]``); then, unless it was
+    the last row, the plant's step under ``tau`` (:func:`plant_advance`: a failed joint
+    ``work[W_JOINT_FAULT]`` delivers ``work[W_JOINT_VALUE]``; ``commands`` when
+    ``has_commands``), its divergence test against ``path[step + 1, 0:4]``
+    (:func:`plant_check`) and the controller's demand at the new measure
+    (:func:`demand` on the nominal ``nominal``, ``dc``, desired ``path[step + 1]``:
+    ``q``, ``q'``, ``q''``), whose ``u`` and ``Gamma^T`` go to ``work[W_U:]``,
+    ``work[W_A:]``. The same operations in the same order as those kernels.
+
+    Returns 0, ``LOOP_LAST``, or a ``LOOP_*`` code (negative) for the caller to finish
+    the step in Python, which raises the error of the reference.
+    """
+    T = record.shape[0]
+    if (k.shape[0] != C_SIZE or nominal.shape[0] != C_SIZE or p.shape[0] != P_SIZE
+            or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE or dc.shape[0] != D_SIZE
+            or work.shape[0] != W_SIZE or path.shape[1] != 12 or path.shape[0] != T
+            or record.shape[1] != R_SIZE or not 0 <= step < T or tau.shape[0] != 12
+            or (has_commands and commands.shape[0] != 8)):
+        return LOOP_BAD_SHAPE
+    row = record[step]
+    for i in range(4):
+        row[R_Q + i] = state[S_Q + i]
+        row[R_QD + i] = state[S_QD + i]
+        row[R_U + i] = work[W_U + i]
+    for i in range(10):
+        row[R_Q_ALL + i] = d[D_Q_ALL + i]
+    row[R_MEASURED] = state[S_MEASURED + 3]
+    for i in range(12):
+        row[R_TAU + i] = tau[i]
+    row[R_ALLOC_TIME] = alloc_time
+    row[R_RESIDUAL] = residual
+    row[R_BOUND] = bound
+    for i in range(4):
+        achieved = 0.0
+        for r in range(12):
+            achieved += work[W_A + 12 * i + r] * tau[r]
+        row[R_UNMET + i] = work[W_U + i] - achieved
+    row[R_CLOSURE] = work[W_CLOSURE]
+    if step + 1 == T:
+        return LOOP_LAST
+    applied = np.empty(12)  # what the plant's joints are given: tau, a failed one's value
+    for i in range(12):
+        applied[i] = tau[i]
+    joint = int(work[W_JOINT_FAULT])
+    if joint >= 0:
+        applied[joint] = work[W_JOINT_VALUE]
+    code = _step(k, p, d, state, applied, commands, has_commands)
+    for i in range(8):
+        row[R_COMMANDS + i] = state[S_COMMANDS + i]
+    for i in range(12):
+        row[R_APPLIED + i] = state[S_APPLIED + i]
+    if code != 0:
+        return LOOP_SOLVE_FALLBACK
+    closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
+    if closure >= 0.0:
+        _dynamics(k, d)
+        _measure(nominal, p, d, state)
+    work[W_CLOSURE] = closure
+    desired = path[step + 1]
+    if _check(state, desired[0:4], work[W_LIMIT_POSITION], work[W_LIMIT_ANGLE]) != 0:
+        return LOOP_DIVERGED
+    if closure < 0.0:
+        return LOOP_PLANT_REFUSED
+    closure = _demand(nominal, dc, state[S_MEASURED:S_MEASURED + 4], state[S_QD:S_QD + 4],
+                      desired[0:4], desired[4:8], desired[8:12], work[W_KP:W_KP + 4],
+                      work[W_KD:W_KD + 4], work[W_FEEDFORWARD] != 0.0, work[W_U:W_U + 4])
+    work[W_DEMAND_CLOSURE] = closure
+    if closure < 0.0:
+        return LOOP_DEMAND_REFUSED
+    for i in range(4):
+        for r in range(12):
+            work[W_A + 12 * i + r] = dc[D_GAMMA + 4 * r + i]
     return 0
 
 
@@ -653,6 +794,9 @@ SIGNATURES = {
     realize: types.void(_RO, _RO, _RO, types.boolean, _RW, _F8, _RO, _RW, _RW),
     plant_advance: _F8(_RO, _RO, _RO, _RW, _RW, _RO, _RO, types.boolean),
     plant_check: types.int64(_RO, _RO, _F8, _F8),
+    loop_step: _F8(_RO, _RO, _RO, _RW, _RW, _RW, _RW, types.Array(_F8, 2, "C", readonly=True),
+                   types.Array(_F8, 2, "C"), types.int64, _RO, _RO, types.boolean, _F8, _F8,
+                   _F8),
     minimum_norm_path: types.int64(_RO, _RW, _RO, _F8, types.Array(_F8, 2, "C")),
 }
 

@@ -340,14 +340,28 @@ class Plant:
             raise ValueError(f"tau must have shape (12,) and commands shape (8,), got "
                              f"{np.shape(tau)} and {np.shape(commands)}")
         if result == kernels.STEP_SOLVE_FALLBACK:
-            # M_u + h D_lin lost positive definiteness (the kernel's Cholesky refused it):
-            # a general solve, as the reference does; update() then works afresh.
-            self._qd += np.linalg.solve(self._stiff, self._force)
-            self._q += self.step_size * self._qd
+            self._solve_fallback()
         else:
             # The new state's kinematics (or the code of their refusal) for update().
             self._prefetched = result
         return self._commands.copy()
+
+    def _solve_fallback(self) -> None:
+        """Finish a step whose ``M_u + h D_lin`` lost positive definiteness (the kernel's
+        Cholesky refused it; matrix and right-hand side are in the state): a general
+        solve, as the reference does; :meth:`update` then works afresh."""
+        self._qd += np.linalg.solve(self._stiff, self._force)
+        self._q += self.step_size * self._qd
+        self._measured_fresh = False
+        self._prefetched = None
+
+    def _advanced(self, closure: float | None) -> None:
+        """The state and ``self.data`` were advanced by a compiled call other than
+        :meth:`step` (the closed loop's :func:`models.kernels.loop_step`): ``closure`` is
+        the new state's kinematics outcome (or code), which the next :meth:`update` takes
+        as it takes a step's; None when they were not computed."""
+        self._measured_fresh = False
+        self._prefetched = closure
 
     def check(self, desired: np.ndarray, time: float, limit_position: float,
               limit_angle: float) -> None:

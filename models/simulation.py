@@ -19,6 +19,7 @@ import numpy as np
 
 from allocation import ActuatorSet, AllocationProblem, Allocator, Status, make_allocator
 
+from . import kernels
 from .controller import Controller
 from .errors import ModelError, ParameterError
 from .model import ACTUATOR_NAMES, JOINT_SLICE, UvmsModel
@@ -262,46 +263,83 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     limit_angle = math.radians(p["simulation.diverged_angle_deg"])
 
     T = trajectory.time.size
-    q_rec, qd_rec, q_all_rec = np.zeros((T, 4)), np.zeros((T, 4)), np.zeros((T, 10))
-    measured_rec, u_rec = np.zeros(T), np.zeros((T, 4))
-    tau_rec, applied_rec, cmd_rec = np.zeros((T, 12)), np.zeros((T, 12)), np.zeros((T, 8))
+    desired, desired_v, desired_a = trajectory.q, trajectory.qd, trajectory.qdd
+    time = trajectory.time
+    # Per step, Python allocates and one compiled call (kernels.loop_step) does the rest:
+    # it records the step into `record` (one row, columns kernels.R_*), advances the
+    # plant, checks it, and computes the next step's demand u and A = Gamma^T into
+    # `work` (kernels.W_*), whence the next problem is made (problem.updated copies them).
+    record = np.zeros((T, kernels.R_SIZE))
+    path = np.concatenate([desired, desired_v, desired_a], axis=1)
+    path.setflags(write=False)
+    work = np.zeros(kernels.W_SIZE)
+    work[kernels.W_LIMIT_POSITION] = limit_position
+    work[kernels.W_LIMIT_ANGLE] = limit_angle
+    work[kernels.W_FEEDFORWARD] = 1.0 if controller.valve_friction_feedforward else 0.0
+    work[kernels.W_JOINT_FAULT] = -1.0
+    work[kernels.W_KP:kernels.W_KP + 4] = controller.kp
+    work[kernels.W_KD:kernels.W_KD + 4] = controller.kd
+    u_next = work[kernels.W_U:kernels.W_U + 4]
+    A_next = work[kernels.W_A:kernels.W_A + 48].reshape(4, 12)
+
+    def prepare(k: int) -> None:
+        """Step ``k``'s demand through the Python methods (the first step, and after a
+        step the compiled call left to Python): they raise the reference's errors."""
+        t = float(time[k])
+        plant.update(t)
+        q_meas, qd_meas = plant.measure()
+        u_next[:] = controller.demand(q_meas, qd_meas, desired[k], desired_v[k],
+                                      desired_a[k], t)
+        A_next[:] = controller.data.Gamma.T
+        work[kernels.W_CLOSURE] = plant.data.closure
+
+    prepare(0)
+    # The actuator set's problem, validated once; each step's is this one updated with
+    # the step's A, b (and bounds, after a fault the controller was told of or with
+    # slew limits), which checks only those.
+    updated = controller.actuators.problem(A_next, u_next).updated
+    bounded = controller.rate is not None
+    allocate, reallocate, every = alloc.allocate, alloc.reallocate, controller.search_every
+    loop_step, nominal_k, plant_k = kernels.loop_step, nominal.kernel_constants, \
+        plant.model.kernel_constants
+    plant_data, state, demand_data = plant.data.buffer, plant.state, controller.data.buffer
+    parameters = plant.kernel_parameters
+    no_commands = np.zeros(8)
     weights_rec: np.ndarray | None = None
-    alloc_time, searched_rec, residual_rec = np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T)
-    violation, bound_rec = np.zeros(T), np.zeros(T)
     statuses = dict.fromkeys((s.value for s in Status), 0)
-    unmet_rec = np.zeros((T, 4))
+    current, run = None, 0   # statuses are counted by runs (a run of one status is common)
     # With a dead thruster the controller was told of, its vehicle wrench goes to the
     # other three (their least-norm commands); otherwise the plant's own least-norm map.
     alive = None
-
-    desired, desired_v, desired_a = trajectory.q, trajectory.qd, trajectory.qdd
+    previous = None
     for k in range(T):
-        t = float(trajectory.time[k])
         if k == fault_step:
             plant.fail(fault)
+            parameters = plant.kernel_parameters
+            if plant._joint_fault is not None:
+                work[kernels.W_JOINT_FAULT], work[kernels.W_JOINT_VALUE] = plant._joint_fault
             if fault.controller_told:
                 controller.fail(fault)
+                bounded = True
                 if fault.is_thruster:
                     alive = controller.alive
-        plant.update(t)
-        q_meas, qd_meas = plant.measure()
-        allocation, u, searched = controller.step(k, q_meas, qd_meas, desired[k], desired_v[k],
-                                                  desired_a[k], t)
-        tau = allocation.tau
+        if bounded:
+            lower, upper = controller.bounds()
+            problem = updated(A_next, u_next, lower, upper)
+        else:
+            problem = updated(A_next, u_next)
+        allocation = (allocate if k % every == 0 else reallocate)(problem, previous)
+        tau = previous = allocation.tau
+        controller._previous_tau = tau
+        status = allocation.status
+        if status is current:
+            run += 1
+        else:
+            if current is not None:
+                statuses[current.value] += run
+            current, run = status, 1
         info = allocation.info
         commands = info.get("commands")
-        q_rec[k] = plant.q
-        qd_rec[k] = plant.qd
-        q_all_rec[k] = plant.data.q_all
-        measured_rec[k] = q_meas[3]
-        u_rec[k] = u
-        tau_rec[k] = tau
-        alloc_time[k] = allocation.solve_time
-        searched_rec[k] = searched
-        residual_rec[k] = allocation.residual
-        bound_rec[k] = allocation.bound_violation
-        unmet_rec[k] = allocation.unmet
-        statuses[allocation.status.value] += 1
         # The weights applied at this step: searching allocators report their trace in
         # "weights" and the applied row in "applied_weights".
         weights = info.get("applied_weights", info.get("weights"))
@@ -312,18 +350,47 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             if weights_rec is None:
                 weights_rec = np.full((T, 12), np.nan)
             weights_rec[k] = weights
-        violation[k] = plant.data.closure
         if commands is None and alive is not None:
             commands = thrusters.commands(tau[:6], alive)
-        if k + 1 < T:
-            cmd_rec[k] = plant.step(tau, None if commands is None else np.asarray(commands))
-            applied_rec[k] = plant.applied
-            plant.check(desired[k + 1], float(trajectory.time[k + 1]), limit_position,
-                        limit_angle)
-        else:
-            cmd_rec[k] = (thrusters.commands(tau[:6]) if commands is None
-                          else np.asarray(commands))
+        has_commands = commands is not None
+        try:
+            code = loop_step(plant_k, nominal_k, parameters, plant_data, state, demand_data,
+                             work, path, record, k, tau,
+                             commands if has_commands else no_commands, has_commands,
+                             allocation.solve_time, allocation.residual,
+                             allocation.bound_violation)
+        except TypeError:  # not float64 arrays (an allocator's own types): convert once
+            tau = np.asarray(tau, dtype=float).ravel()
+            if has_commands:
+                commands = np.asarray(commands, dtype=float).ravel()
+            code = loop_step(plant_k, nominal_k, parameters, plant_data, state, demand_data,
+                             work, path, record, k, tau,
+                             commands if has_commands else no_commands, has_commands,
+                             float(allocation.solve_time), float(allocation.residual),
+                             float(allocation.bound_violation))
+        if code != 0.0:
+            if code == kernels.LOOP_LAST:
+                record[k, kernels.R_COMMANDS:kernels.R_COMMANDS + 8] = (
+                    thrusters.commands(tau[:6]) if commands is None else np.asarray(commands))
+            else:
+                _finish_step(code, k, plant, prepare, tau, commands, time, desired,
+                             limit_position, limit_angle, work)
+    if current is not None:
+        statuses[current.value] += run
 
+    def series(column: int, width: int | None = None) -> np.ndarray:
+        if width is None:
+            return record[:, column].copy()
+        return record[:, column:column + width].copy()
+
+    q_rec, qd_rec, q_all_rec = series(kernels.R_Q, 4), series(kernels.R_QD, 4), \
+        series(kernels.R_Q_ALL, 10)
+    measured_rec, u_rec = series(kernels.R_MEASURED), series(kernels.R_U, 4)
+    tau_rec, applied_rec = series(kernels.R_TAU, 12), series(kernels.R_APPLIED, 12)
+    cmd_rec, alloc_time = series(kernels.R_COMMANDS, 8), series(kernels.R_ALLOC_TIME)
+    residual_rec, bound_rec = series(kernels.R_RESIDUAL), series(kernels.R_BOUND)
+    unmet_rec, violation = series(kernels.R_UNMET, 4), series(kernels.R_CLOSURE)
+    searched_rec = np.arange(T) % every == 0
     error = q_rec - desired
     result = SimulationResult(
         allocator=label, time=trajectory.time, q_u=q_rec, q_u_desired=desired.copy(),
@@ -339,6 +406,23 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     result.summary["seed"] = int(seed)
     result.summary["wall_time_s"] = perf_counter() - wall_start
     return result
+
+
+def _finish_step(code: float, k: int, plant: Plant, prepare, tau, commands, time, desired,
+                 limit_position: float, limit_angle: float, work: np.ndarray) -> None:
+    """Step ``k`` in Python from where :func:`models.kernels.loop_step` left it (its
+    ``code``): the plant's methods finish it and raise the reference's errors (a bad
+    shape, a diverged or refused state, a measure the controller's model refuses)."""
+    if code == kernels.LOOP_BAD_SHAPE:
+        plant.step(tau, None if commands is None else np.asarray(commands))  # raises
+        raise ValueError(f"the closed-loop step refused its arguments (tau of shape "
+                         f"{np.shape(tau)}, commands {np.shape(commands)})")
+    if code == kernels.LOOP_SOLVE_FALLBACK:
+        plant._solve_fallback()
+    else:
+        plant._advanced(float(work[kernels.W_CLOSURE]))
+    plant.check(desired[k + 1], float(time[k + 1]), limit_position, limit_angle)
+    prepare(k + 1)
 
 
 def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
