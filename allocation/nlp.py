@@ -12,6 +12,13 @@ commands and ``dt`` are parameters; ``b`` and the bounds enter as constraint bou
 Unreachable demand: two stages (least ``||A tau - b||^2`` under all constraints, then
 least cost with ``A tau = A tau_1``), status INFEASIBLE; without a model, stage 1 is
 the bounded least squares of :mod:`allocation.qp.formulation`.
+
+With a model, successive calls (a controller's steps) *track* the last optimum
+(``tracking=True``, the default): Newton's method on the KKT conditions of its active
+set, from it, accepted only when the first- and second-order conditions of a strict
+local minimum check out at the new point (:mod:`allocation.nlp_newton`); otherwise,
+and on the first call, IPOPT solves the NLP. ``info["path"]`` says which ("newton" or
+"ipopt").
 """
 
 from __future__ import annotations
@@ -24,12 +31,21 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from . import nlp_newton
 from .actuators import ActuatorModel
 from .base import Allocator, AllocatorTags, Outcome
 from .problem import AllocationProblem
-from .qp.formulation import is_feasible, optimal, polish, recover, row_reduced, tie_break_cost
+from .qp.formulation import (
+    is_feasible,
+    optimal,
+    polish,
+    recover,
+    row_reduced,
+    tie_break_cost,
+    within_bounds,
+)
 from .result import Status
-from .settings import solver_settings
+from .settings import RESIDUAL_TOL, solver_settings
 
 _SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -52,6 +68,96 @@ class _Built:
     constraint_lower: np.ndarray   # bounds of the model's extra constraints
     constraint_upper: np.ndarray
     tau_of: ca.Function       # (x, p) -> tau
+    kkt: ca.Function          # (x, p, lam_g) -> least_cost's KKT values (nlp_newton)
+
+
+class _Tracker:
+    """The last optimum of one NLP shape, and Newton's method from it
+    (:mod:`allocation.nlp_newton`) on the next problem.
+
+    ``x``, ``p`` and ``lam_g`` are the KKT evaluation's own input buffers and ``values``
+    its output (``kkt.buffer()``: no copies per call); they are only written in place.
+    """
+
+    #: Newton steps per active set, and active-set changes per call, before giving up.
+    MAX_STEPS, MAX_CHANGES = 8, 4
+    #: A step this small (relative to ``1 + max |x|``) ends Newton's method: the next
+    #: (quadratic convergence) would be below round-off.
+    STEP_TOL = 1e-9
+    PRIMAL_TOL, DUAL_TOL = 1e-10, 1e-9
+    #: IPOPT's solution this close to a bound (relative) holds it (tol 1e-12 and a bound
+    #: relaxation of 1e-12 leave active constraints much closer).
+    CLOSENESS = 1e-8
+
+    def __init__(self, built: _Built, solution) -> None:
+        """From IPOPT's solution ``(x, p, lbx, ubx, lbg, ubg, lam_g)`` of ``least_cost``."""
+        x, p, lbx, ubx, lbg, ubg, lam_g = solution
+        nx, ng = x.size, lam_g.size
+        self.built, self.nx, self.ng = built, nx, ng
+        self.produced = np.setdiff1d(np.arange(built.tau_of.size1_out(0)), built.free)
+        parts = nlp_newton.layout(nx, ng)
+        self.store = np.zeros(4 * nx + 3 * ng)
+        for name, value in (("x", x), ("lam_g", lam_g), ("lbx", lbx), ("ubx", ubx),
+                            ("lbg", lbg), ("ubg", ubg)):
+            self.store[parts[name]] = value
+        self.x = self.store[parts["x"]]
+        self.p = np.array(p, dtype=float)
+        self.values = np.zeros(built.kkt.nnz_out(0))
+        self.work = np.empty(nlp_newton.work_size(nx, ng))
+        buffer, self.evaluate = built.kkt.buffer()
+        for position, array in enumerate((self.x, self.p, self.store[parts["lam_g"]])):
+            buffer.set_arg(position, memoryview(array))
+        buffer.set_res(0, memoryview(self.values))
+        self._buffer = buffer  # keeps the evaluation's memory alive
+        self.evaluate()
+        values = self.values
+        # IPOPT's bound multipliers are not used: stationarity gives the held ones.
+        jacobian = values[nx + ng:nx + ng + ng * nx].reshape(nx, ng)
+        lam_x = -(values[:nx] + jacobian @ lam_g)
+        self.states = np.concatenate([
+            nlp_newton.states_from_solution(values[nx:nx + ng], lam_g, lbg, ubg,
+                                            self.CLOSENESS),
+            nlp_newton.states_from_solution(x, lam_x, lbx, ubx, self.CLOSENESS)])
+
+    def step(self, problem: AllocationProblem, previous_commands: np.ndarray,
+             dt: float) -> Outcome | None:
+        """The tracked optimum of ``problem``, OPTIMAL; None if it does not verify."""
+        nx, ng, free, produced = self.nx, self.ng, self.built.free, self.produced
+        values, store, states, work = self.values, self.store, self.states, self.work
+        nlp_newton.load_problem(problem.A, problem.b, problem.lower, problem.upper,
+                                tie_break_cost(problem), previous_commands, dt, free,
+                                produced, self.p, store, states, nx, ng)
+        steps = 0
+        for changes in range(self.MAX_CHANGES + 1):
+            for _ in range(self.MAX_STEPS):
+                self.evaluate()
+                size = nlp_newton.newton_step(values, store, states, work, nx, ng)
+                steps += 1
+                if not size >= 0.0:
+                    return None
+                if size <= self.STEP_TOL:
+                    break
+            else:
+                return None
+            self.evaluate()
+            verdict, index, side = nlp_newton.verify(values, store, states, work, nx, ng,
+                                                     self.PRIMAL_TOL, self.DUAL_TOL)
+            if verdict == nlp_newton.ACCEPT:
+                break
+            if verdict == nlp_newton.REJECT or changes == self.MAX_CHANGES:
+                return None
+            states[index] = side if verdict == nlp_newton.ADD else nlp_newton.INACTIVE
+        tau = np.empty(problem.n)
+        residual, violation, scale, objective = nlp_newton.efforts(
+            problem.A, problem.b, problem.lower, problem.upper, problem.actuators.cost, values,
+            store, free, produced, tau, nx)
+        tolerance = RESIDUAL_TOL * scale
+        if not (residual <= tolerance and within_bounds(problem, violation)):
+            return None
+        info = {"solver": NlpAllocator.name, "path": "newton", "iterations": steps,
+                "active_set_changes": changes, "commands": self.x[free.size:].copy()}
+        return Outcome(tau, Status.OPTIMAL, info, residual, violation, objective, tolerance,
+                       proven=True)
 
 
 class NlpAllocator(Allocator):
@@ -63,6 +169,9 @@ class NlpAllocator(Allocator):
         Nonlinear model producing ``tau[actuator_model.indices]`` from its commands.
     dt : float, optional
         Seconds between calls, for the model's rate limits; None disables them.
+    tracking : bool
+        With a model, track the last optimum by a verified Newton step before IPOPT
+        (module docs). False: IPOPT at every call.
     verbose : bool
         Let CasADi print (its WARNING lines, e.g. "NLP is overconstrained" when dead
         actuators and equality rows outnumber the variables). By default what it
@@ -80,7 +189,7 @@ class NlpAllocator(Allocator):
     tags = AllocatorTags(exact=True, takes_actuator_model=True)
 
     def __init__(self, actuator_model: ActuatorModel | None = None, dt: float | None = None,
-                 verbose: bool = False, **ipopt_options) -> None:
+                 tracking: bool = True, verbose: bool = False, **ipopt_options) -> None:
         if actuator_model is not None and not isinstance(actuator_model, ActuatorModel):
             raise ValueError("actuator_model must implement allocation.actuators.ActuatorModel")
         if dt is not None and not (np.isfinite(dt) and dt > 0):
@@ -88,6 +197,7 @@ class NlpAllocator(Allocator):
         self.actuator_model = actuator_model
         self.dt = dt
         self.verbose = bool(verbose)
+        self.tracking = bool(tracking)
         self.ipopt_options = solver_settings("ipopt") | ipopt_options
         self._built: dict[tuple[int, int], _Built] = {}
         self.reset()
@@ -112,6 +222,7 @@ class NlpAllocator(Allocator):
         model = self.actuator_model
         self.previous_commands = (np.zeros(0) if model is None
                                   else np.asarray(model.initial_commands(), dtype=float))
+        self._tracked: _Tracker | None = None
 
     def _build(self, m: int, n: int) -> _Built:
         model = self.actuator_model
@@ -150,13 +261,28 @@ class NlpAllocator(Allocator):
         max_scale = ca.nlpsol("max_scale", "ipopt", {
             "x": ca.vertcat(x, alpha), "p": p, "f": -alpha,
             "g": ca.vertcat(A @ tau - alpha * demand, produced_tau, extra)}, options)
+        f = ca.sumsqr(ca.sqrt(cost) * tau) + command_cost
+        g = ca.vertcat(A @ tau, produced_tau, extra)
+        multipliers = ca.SX.sym("lam_g", g.numel())
+        hessian = ca.hessian(f + ca.dot(multipliers, g), x)[0]
+        kkt = ca.Function("kkt", [x, p, multipliers], [ca.vertcat(
+            ca.gradient(f, x), g, ca.vec(ca.densify(ca.jacobian(g, x))),
+            ca.vec(ca.densify(hessian)))])
         return _Built(least_cost, least_residual, max_scale, free, k,
                       np.asarray(extra_lower, dtype=float).ravel(),
                       np.asarray(extra_upper, dtype=float).ravel(),
-                      ca.Function("tau_of", [x, p], [tau]))
+                      ca.Function("tau_of", [x, p], [tau]), kkt)
 
     def _solve(self, problem: AllocationProblem, warm_start: np.ndarray | None) -> Outcome:
         built = self._built_for(problem)
+        tracked = self._tracked
+        if tracked is not None:
+            self._tracked = None  # kept only if this call ends at a tracked optimum again
+            if tracked.built is built:
+                outcome = tracked.step(problem, self.previous_commands, self._dt())
+                if outcome is not None:
+                    self._tracked = tracked
+                    return self._done(outcome)
 
         def solve(target: AllocationProblem, start: np.ndarray | None = None):
             # A row-reduced target has fewer rows: it needs its own NLP.
@@ -177,6 +303,8 @@ class NlpAllocator(Allocator):
             # the bounds, a local optimum of the nonlinear model (documented).
             outcome = (Outcome(tau, Status.OPTIMAL, info, proven=True) if is_feasible(problem, tau)
                        else None)
+            if outcome is not None and reduced is None and self.tracking:
+                self._tracked = _Tracker(built, self._solution)
         if outcome is not None:
             return self._done(outcome)
         if self.actuator_model is None:
@@ -195,6 +323,10 @@ class NlpAllocator(Allocator):
         reachable = problem.with_policy().with_demand(target)
         tau_2, info_2 = solve(reachable)
         if is_feasible(reachable, tau_2):
+            if self.tracking and reachable.m == problem.m:
+                # Stage two is the least-cost NLP of the demand reached: the next step
+                # tracks from its optimum.
+                self._tracked = _Tracker(built, self._solution)
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
             if "demand_scale" in info_1:
                 info_2["demand_scale"] = info_1["demand_scale"]
@@ -214,10 +346,13 @@ class NlpAllocator(Allocator):
             self.previous_commands = np.asarray(outcome.info["commands"], dtype=float)
         return outcome
 
+    def _dt(self) -> float:
+        return self.dt if self.dt is not None else np.inf
+
     def _run(self, built: _Built, problem: AllocationProblem, warm_start, stage: str):
         model = self.actuator_model
         free = built.free
-        dt = self.dt if self.dt is not None else np.inf
+        dt = self._dt()
         A, b = problem.A, problem.b
         if stage == "least_residual" and problem.demand_weights is not None:
             # The weighted residual ||D (A tau - b)||: the same NLP with D A and D b.
@@ -266,6 +401,11 @@ class NlpAllocator(Allocator):
             x = x[:-1]
         if model:
             info["commands"] = x[free.size:]
+            if stage == "least_cost":
+                info["path"] = "ipopt"
+                # What tracking starts from, if this ends OPTIMAL (_Tracker.start).
+                self._solution = (x, p, lbx, ubx, lbg, ubg,
+                                  np.asarray(result["lam_g"], dtype=float).ravel())
         tau = np.asarray(built.tau_of(x, p), dtype=float).ravel()
         if model is None and stage == "least_cost":
             info["y"] = np.asarray(result["lam_g"], dtype=float).ravel()[:problem.m]
