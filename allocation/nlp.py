@@ -217,6 +217,14 @@ class NlpAllocator(Allocator):
         if status == "Invalid_Option":
             raise ValueError(f"nlp:ipopt: IPOPT refuses option(s) {sorted(options)}")
 
+    def warm_up(self) -> None:
+        """The base class's warm-up, and with a model the tracking kernels
+        (:func:`allocation.nlp_newton.compile_kernels`): the NLP itself is built on the
+        first call of each problem shape, which IPOPT solves."""
+        super().warm_up()
+        if self.actuator_model is not None and self.tracking:
+            nlp_newton.compile_kernels()
+
     def reset(self) -> None:
         """Forget the previous commands (rate limits start from the model's initial ones)."""
         model = self.actuator_model

@@ -445,7 +445,13 @@ def states_from_solution(values: np.ndarray, lam: np.ndarray, lower: np.ndarray,
 
 
 def compile_kernels() -> None:
-    """Load (or, on a fresh install, compile) the kernels here for the caller's types."""
+    """Load (or, on a fresh install, compile) the kernels here for the caller's types
+    (the problem's arrays are read-only: a type of their own to numba)."""
+    def frozen(*values):
+        array = np.array(values, dtype=float)
+        array.setflags(write=False)
+        return array
+
     nx, ng = 2, 1
     # f = x0^2 + x1^2, g = x0 + x1 = 1: one Newton step lands on (0.5, 0.5).
     values = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 0.0, 0.0, 2.0])
@@ -454,11 +460,11 @@ def compile_kernels() -> None:
     store[parts["lbx"]], store[parts["ubx"]] = -np.inf, np.inf
     states = np.array([EQUAL, INACTIVE, INACTIVE], dtype=np.int8)
     work = np.empty(work_size(nx, ng))
-    A = np.ones((1, 2))
-    load_problem(A, np.ones(1), np.full(2, -np.inf), np.full(2, np.inf), np.ones(2),
-                 np.zeros(0), 1.0, np.arange(2), np.arange(0), np.empty(6), store, states,
-                 nx, ng)
+    A, b = frozen(1.0, 1.0).reshape(1, 2), frozen(1.0)
+    lower, upper, cost = frozen(-np.inf, -np.inf), frozen(np.inf, np.inf), frozen(1.0, 1.0)
+    free, produced = np.arange(2), np.arange(0)
+    load_problem(A, b, lower, upper, cost, np.zeros(0), 1.0, free, produced, np.empty(6),
+                 store, states, nx, ng)
     newton_step(values, store, states, work, nx, ng)
     verify(values, store, states, work, nx, ng, 1e-10, 1e-9)
-    efforts(A, np.ones(1), np.full(2, -np.inf), np.full(2, np.inf), np.ones(2), values,
-            store, np.arange(2), np.arange(0), np.empty(2), nx)
+    efforts(A, b, lower, upper, cost, values, store, free, produced, np.empty(2), nx)

@@ -9,7 +9,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from allocation import AllocationProblem, ActuatorSet, Status, available_allocators, make_allocator
+from allocation import ActuatorSet, AllocationProblem, Status, available_allocators, make_allocator
 from allocation import nlp_newton as nn
 
 pytestmark = pytest.mark.skipif("nlp:ipopt" not in available_allocators(),
@@ -92,7 +92,7 @@ def test_tracking_agrees_with_ipopt_from_scratch_at_every_step():
     rng = np.random.default_rng(7)
     # A wandering demand, a tilt-rate limit that binds now and then, a joint that dies.
     steps = 150
-    b = np.cumsum(rng.normal(0.0, 0.08, size=(steps, 2)), axis=0) + [1.0, 0.2]
+    b = np.cumsum(rng.normal(0.0, 0.08, size=(steps, 2)), axis=0) + np.array([1.0, 0.2])
     problems = []
     for k in range(steps):
         lower, upper = ACTUATORS.lower.copy(), ACTUATORS.upper.copy()
