@@ -162,6 +162,10 @@ class ActuatorSet:
     def __setattr__(self, name, value):
         raise AttributeError(f"ActuatorSet is read-only (tried to set {name!r})")
 
+    def __reduce__(self):
+        # Read-only slots: pickle and copy rebuild through the constructor.
+        return ActuatorSet, (self.cost, self.lower, self.upper, self.names)
+
     def problem(self, A, b, lower=None, upper=None, *,
                 demand_policy: str = "least_residual",
                 demand_weights=None) -> AllocationProblem:
@@ -277,6 +281,12 @@ class AllocationProblem:
 
     def __setattr__(self, name, value):
         raise AttributeError(f"AllocationProblem is read-only (tried to set {name!r})")
+
+    def __reduce__(self):
+        # Read-only slots: pickle and copy (a process pool's tasks) rebuild through the
+        # constructor.
+        return _rebuilt_problem, (self.actuators, self.A, self.b, self.lower, self.upper,
+                                  self.demand_policy, self.demand_weights)
 
     # -- the actuator set's constants ----------------------------------------------------
 
@@ -470,3 +480,10 @@ def _check_finite(A: np.ndarray | None, b: np.ndarray | None) -> None:
         for name, array in (("A", A), ("b", b)):
             if array is not None and not np.isfinite(array).all():
                 raise ValueError(f"{name} must be finite (found NaN or inf)")
+
+
+def _rebuilt_problem(actuators: ActuatorSet, A, b, lower, upper, demand_policy,
+                     demand_weights) -> AllocationProblem:
+    """An :class:`AllocationProblem` from what its ``__reduce__`` keeps."""
+    return actuators.problem(A, b, lower, upper, demand_policy=demand_policy,
+                             demand_weights=demand_weights)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from allocation import AllocationProblem
+from allocation import ActuatorSet, AllocationProblem
 
 A = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, -1.0]])
 GOOD = {"A": A, "b": [1.0, 2.0], "cost": [1.0, 0.0, 2.0], "lower": [-1.0, -np.inf, -2.0],
@@ -118,3 +118,35 @@ def test_tolerances_are_relative_at_every_scale(scale):
     off = exact * (1 + 1e-6)
     assert problem.residual(off) > problem.demand_tolerance(off)
     assert problem.bound_scale == 2.0 * scale
+
+
+def test_problems_and_actuator_sets_survive_pickle_and_copy():
+    # A process pool's tasks and a Dask cluster's pickle them; copy.deepcopy too.
+    import copy
+    import pickle
+
+    from allocation import make_allocator
+
+    actuators = ActuatorSet([1.0, 0.0, 2.0], [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0],
+                            names=["a", "b", "c"])
+    problems = [actuators.problem([[1.0, 1.0, 0.5]], [0.5], [-0.5, -1.0, 0.2],
+                                  [0.5, 1.0, 0.2], demand_weights=[2.0]),
+                actuators.problem([[1.0, 1.0, 0.5]], [9.0], demand_policy="direction")]
+    qp = make_allocator("qp")
+    for problem in problems:
+        for clone in (pickle.loads(pickle.dumps(problem)), copy.deepcopy(problem),
+                      copy.copy(problem)):
+            for name in ("A", "b", "lower", "upper", "cost"):
+                np.testing.assert_array_equal(getattr(clone, name), getattr(problem, name))
+            assert clone.names == problem.names
+            np.testing.assert_array_equal(clone.actuators.tie_break_cost,
+                                          problem.actuators.tie_break_cost)
+            assert clone.demand_policy == problem.demand_policy
+            assert (clone.demand_weights is None) == (problem.demand_weights is None)
+            assert not clone.A.flags.writeable
+            ours, theirs = qp.allocate(clone), qp.allocate(problem)
+            assert ours.status is theirs.status
+            np.testing.assert_array_equal(ours.tau, theirs.tau)
+    clone = pickle.loads(pickle.dumps(actuators))
+    assert clone.names == actuators.names
+    np.testing.assert_array_equal(clone.fixed, actuators.fixed)
