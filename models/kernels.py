@@ -72,7 +72,8 @@ S_COMMANDS = 34   # (8,) thruster commands of the last step (before limits)
 S_MEASURED = 42   # (4,) the controller's view of q_u
 S_STIFF = 46      # (4, 4) M_u + h D_lin of the last step (kept for the fallback solve)
 S_FORCE = 62      # (4,) its right-hand side
-S_SIZE = 66
+S_SCRATCH = 66    # (38,) the step's working arrays (no allocation a step): see _step
+S_SIZE = 104
 
 # -- layout of the plant's parameters (thrusters from T_OFFSET on) ------------------------
 P_FRICTION_COULOMB = 0
@@ -286,9 +287,10 @@ def _demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
     if closure < 0.0:
         return closure
     _dynamics(k, d)
-    acceleration = np.empty(4)
-    for i in range(4):
-        acceleration[i] = qdd_d[i] + kd[i] * (qd_d[i] - qd[i]) + kp[i] * (q_d[i] - q[i])
+    acceleration = (qdd_d[0] + kd[0] * (qd_d[0] - qd[0]) + kp[0] * (q_d[0] - q[0]),
+                    qdd_d[1] + kd[1] * (qd_d[1] - qd[1]) + kp[1] * (q_d[1] - q[1]),
+                    qdd_d[2] + kd[2] * (qd_d[2] - qd[2]) + kp[2] * (q_d[2] - q[2]),
+                    qdd_d[3] + kd[3] * (qd_d[3] - qd[3]) + kp[3] * (q_d[3] - q[3]))
     for i in range(4):
         ma = 0.0
         dq = 0.0
@@ -440,8 +442,12 @@ def _step(k, p, d, state, tau, commands, has_commands):
     h = p[P_STEP]
     coulomb, per_load = p[P_FRICTION_COULOMB], p[P_FRICTION_LOAD]
     inv_stribeck = 1.0 / p[P_FRICTION_STRIBECK]
-    delivered = np.empty(6)
-    slope = np.empty(6)
+    # Working arrays: views of the state's scratch (a closed-loop step allocates nothing).
+    delivered = state[S_SCRATCH:S_SCRATCH + 6]
+    slope = state[S_SCRATCH + 6:S_SCRATCH + 12]
+    wrench = state[S_SCRATCH + 12:S_SCRATCH + 18]
+    low = state[S_SCRATCH + 18:S_SCRATCH + 34]    # (4, 4) row-major
+    change = state[S_SCRATCH + 34:S_SCRATCH + 38]
     for j in range(6):
         row = D_LAMBDA + 4 * (3 + j)  # G = Lambda[3:9]: joint speeds per unit q_u'
         speed = 0.0
@@ -451,7 +457,6 @@ def _step(k, p, d, state, tau, commands, has_commands):
         slip = math.tanh(speed * inv_stribeck)
         delivered[j] = tau[6 + j] - load * slip
         slope[j] = load * (1.0 - slip * slip) * inv_stribeck
-    wrench = np.empty(6)
     _realize(p, T_OFFSET, tau, 0, commands, 0, has_commands, state, S_HELD, h, p, P_GAIN,
              state, S_COMMANDS, wrench)
     for i in range(6):
@@ -469,7 +474,7 @@ def _step(k, p, d, state, tau, commands, has_commands):
     slip = math.tanh(qdV / stribeck)
     valve = valve_coulomb * slip + viscous * qdV
     extra = (c * fx - s * fy, s * fx + c * fy, 0.0, -valve)
-    force = np.empty(4)
+    force = state[S_FORCE:S_FORCE + 4]
     for i in range(4):
         gt = 0.0
         for r in range(12):
@@ -479,48 +484,45 @@ def _step(k, p, d, state, tau, commands, has_commands):
             dq += d[D_D + 4 * i + j] * state[S_QD + j]
         force[i] = (gt - dq + extra[i]) * h
     # Slopes of the friction laws for the semi-implicit step: D_u + G^T diag(slope) G.
-    stiff = np.empty((4, 4))
+    stiff = state[S_STIFF:S_STIFF + 16]  # (4, 4) row-major, kept for the fallback solve
     for i in range(4):
         for j in range(4):
             lin = 0.0
             for r in range(6):
                 row = D_LAMBDA + 4 * (3 + r)
                 lin += (d[row + i] * slope[r]) * d[row + j]
-            stiff[i, j] = d[D_D + 4 * i + j] + lin
+            stiff[4 * i + j] = d[D_D + 4 * i + j] + lin
     sech2 = 1.0 - slip * slip
-    stiff[3, 3] += valve_coulomb * sech2 / stribeck + viscous
-    for i in range(4):
-        for j in range(4):
-            stiff[i, j] = stiff[i, j] * h + d[D_M + 4 * i + j]
-            state[S_STIFF + 4 * i + j] = stiff[i, j]
-        state[S_FORCE + i] = force[i]
+    stiff[15] += valve_coulomb * sech2 / stribeck + viscous
+    for i in range(16):
+        stiff[i] = stiff[i] * h + d[D_M + i]
     # Cholesky of the symmetric positive definite 4 x 4 (lower triangle), then the two
     # triangular solves.
-    low = np.zeros((4, 4))
+    for i in range(16):
+        low[i] = 0.0
     for j in range(4):
-        pivot = stiff[j, j]
+        pivot = stiff[5 * j]
         for m in range(j):
-            pivot -= low[j, m] * low[j, m]
+            pivot -= low[4 * j + m] * low[4 * j + m]
         if not pivot > 0.0:  # also NaN
             return SOLVE_FALLBACK
         root = math.sqrt(pivot)
-        low[j, j] = root
+        low[5 * j] = root
         for i in range(j + 1, 4):
-            value = stiff[i, j]
+            value = stiff[4 * i + j]
             for m in range(j):
-                value -= low[i, m] * low[j, m]
-            low[i, j] = value / root
-    change = np.empty(4)
+                value -= low[4 * i + m] * low[4 * j + m]
+            low[4 * i + j] = value / root
     for i in range(4):
         value = force[i]
         for m in range(i):
-            value -= low[i, m] * change[m]
-        change[i] = value / low[i, i]
+            value -= low[4 * i + m] * change[m]
+        change[i] = value / low[5 * i]
     for i in range(3, -1, -1):
         value = change[i]
         for m in range(i + 1, 4):
-            value -= low[m, i] * change[m]
-        change[i] = value / low[i, i]
+            value -= low[4 * m + i] * change[m]
+        change[i] = value / low[5 * i]
     for i in range(4):
         state[S_QD + i] += change[i]
         state[S_Q + i] += h * state[S_QD + i]
@@ -580,7 +582,8 @@ def plant_check(state, desired, limit_position, limit_angle):
 
 
 # -- the closed loop's step (models.simulation.simulate) ----------------------------------
-# Layout of a run's record: one row per control step, the series of SimulationResult.
+# Layout of a run's record: one row per control step, the series of SimulationResult
+# (and the desired path, written before the run).
 R_Q = 0             # (4,) the plant's q_u
 R_QD = 4            # (4,) q_u'
 R_Q_ALL = 8         # (10,) the plant's q_all
@@ -594,7 +597,15 @@ R_RESIDUAL = 56     # the allocation's max |A tau - b|
 R_BOUND = 57        # its bound violation
 R_UNMET = 58        # (4,) b - A tau
 R_CLOSURE = 62      # the plant's closure residual
-R_SIZE = 63
+R_DESIRED = 63      # (12,) desired q_u, q_u', q_u'' (written before the run)
+R_SIZE = 75
+
+# Layout of the loop's constants: the plant's model, the controller's, the plant's
+# parameters (a thruster fault changes them: the caller makes them anew).
+L_PLANT = 0
+L_NOMINAL = C_SIZE
+L_PARAMETERS = 2 * C_SIZE
+L_SIZE = 2 * C_SIZE + P_SIZE
 
 # Layout of the loop's work array: the next problem's A and b, the closures, settings.
 W_U = 0                 # (4,) the controller's demand u of the next step: b
@@ -608,7 +619,9 @@ W_JOINT_FAULT = 57      # index in tau of a failed joint, -1 for none
 W_JOINT_VALUE = 58      # what it delivers (N m)
 W_KP = 59               # (4,)
 W_KD = 63               # (4,)
-W_SIZE = 67
+W_STEP = 67             # the step the next call records (each call advances it)
+W_APPLIED = 68          # (12,) scratch: the efforts the plant's step is given
+W_SIZE = 80
 
 # Return codes of loop_step (0: the next step's A and b are in the work array).
 LOOP_LAST = 1.0             # the last row: recorded, nothing advanced
@@ -620,32 +633,38 @@ LOOP_DEMAND_REFUSED = -34.0  # advanced; the controller's kinematics refused the
 
 
 @njit(**_KW)
-def loop_step(k, nominal, p, d, state, dc, work, path, record, step, tau, commands,
-              has_commands, alloc_time, residual, bound):
+def loop_step(constants, d, state, dc, work, record, tau, commands, alloc_time, residual,
+              bound):
     """One control step of the closed loop after its allocation: what
     ``models.simulation.simulate`` did in Python around ``allocate``, in one call.
 
-    Records row ``step`` of ``record`` (``R_*``: the plant's state and configuration,
-    the measure, the demand ``work[W_U:]``, ``tau``, ``b - A tau``, ``alloc_time``,
-    ``residual``, ``bound``, the plant's closure ``work[W_CLOSURE]``); then, unless it was
-    the last row, the plant's step under ``tau`` (:func:`plant_advance`: a failed joint
-    ``work[W_JOINT_FAULT]`` delivers ``work[W_JOINT_VALUE]``; ``commands`` when
-    ``has_commands``), its divergence test against ``path[step + 1, 0:4]``
-    (:func:`plant_check`) and the controller's demand at the new measure
-    (:func:`demand` on the nominal ``nominal``, ``dc``, desired ``path[step + 1]``:
-    ``q``, ``q'``, ``q''``), whose ``u`` and ``Gamma^T`` go to ``work[W_U:]``,
-    ``work[W_A:]``. The same operations in the same order as those kernels.
+    Records row ``step = work[W_STEP]`` of ``record`` (``R_*``: the plant's state and
+    configuration, the measure, the demand ``work[W_U:]``, ``tau``, ``b - A tau``,
+    ``alloc_time``, ``residual``, ``bound``, the plant's closure ``work[W_CLOSURE]``) and
+    advances ``work[W_STEP]``; then, unless it was the last row, the plant's step under
+    ``tau`` (:func:`plant_advance` on the plant's model and parameters in ``constants``,
+    ``L_*``: a failed joint ``work[W_JOINT_FAULT]`` delivers ``work[W_JOINT_VALUE]``;
+    ``commands`` (8,) the thruster commands, or empty for none), its divergence test
+    against the desired ``q_u`` of the next row (:func:`plant_check`) and the
+    controller's demand at the new measure (:func:`demand` on the nominal model, into
+    ``dc``, desired ``record[step + 1, R_DESIRED:]``), whose ``u`` and ``Gamma^T`` go to
+    ``work[W_U:]``, ``work[W_A:]``. The same operations in the same order as those
+    kernels.
 
     Returns 0, ``LOOP_LAST``, or a ``LOOP_*`` code (negative) for the caller to finish
     the step in Python, which raises the error of the reference.
     """
     T = record.shape[0]
-    if (k.shape[0] != C_SIZE or nominal.shape[0] != C_SIZE or p.shape[0] != P_SIZE
-            or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE or dc.shape[0] != D_SIZE
-            or work.shape[0] != W_SIZE or path.shape[1] != 12 or path.shape[0] != T
-            or record.shape[1] != R_SIZE or not 0 <= step < T or tau.shape[0] != 12
-            or (has_commands and commands.shape[0] != 8)):
+    step = int(work[W_STEP]) if work.shape[0] == W_SIZE else -1
+    has_commands = commands.shape[0] == 8
+    if (constants.shape[0] != L_SIZE or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE
+            or dc.shape[0] != D_SIZE or work.shape[0] != W_SIZE or record.shape[1] != R_SIZE
+            or not 0 <= step < T or tau.shape[0] != 12
+            or not (has_commands or commands.shape[0] == 0)):
         return LOOP_BAD_SHAPE
+    k = constants[L_PLANT:L_PLANT + C_SIZE]
+    nominal = constants[L_NOMINAL:L_NOMINAL + C_SIZE]
+    p = constants[L_PARAMETERS:L_PARAMETERS + P_SIZE]
     row = record[step]
     for i in range(4):
         row[R_Q + i] = state[S_Q + i]
@@ -665,9 +684,10 @@ def loop_step(k, nominal, p, d, state, dc, work, path, record, step, tau, comman
             achieved += work[W_A + 12 * i + r] * tau[r]
         row[R_UNMET + i] = work[W_U + i] - achieved
     row[R_CLOSURE] = work[W_CLOSURE]
+    work[W_STEP] = step + 1
     if step + 1 == T:
         return LOOP_LAST
-    applied = np.empty(12)  # what the plant's joints are given: tau, a failed one's value
+    applied = work[W_APPLIED:W_APPLIED + 12]  # tau, or a failed joint's value
     for i in range(12):
         applied[i] = tau[i]
     joint = int(work[W_JOINT_FAULT])
@@ -685,7 +705,7 @@ def loop_step(k, nominal, p, d, state, dc, work, path, record, step, tau, comman
         _dynamics(k, d)
         _measure(nominal, p, d, state)
     work[W_CLOSURE] = closure
-    desired = path[step + 1]
+    desired = record[step + 1, R_DESIRED:R_DESIRED + 12]
     if _check(state, desired[0:4], work[W_LIMIT_POSITION], work[W_LIMIT_ANGLE]) != 0:
         return LOOP_DIVERGED
     if closure < 0.0:
@@ -794,8 +814,7 @@ SIGNATURES = {
     realize: types.void(_RO, _RO, _RO, types.boolean, _RW, _F8, _RO, _RW, _RW),
     plant_advance: _F8(_RO, _RO, _RO, _RW, _RW, _RO, _RO, types.boolean),
     plant_check: types.int64(_RO, _RO, _F8, _F8),
-    loop_step: _F8(_RO, _RO, _RO, _RW, _RW, _RW, _RW, types.Array(_F8, 2, "C", readonly=True),
-                   types.Array(_F8, 2, "C"), types.int64, _RO, _RO, types.boolean, _F8, _F8,
+    loop_step: _F8(_RO, _RW, _RW, _RW, _RW, types.Array(_F8, 2, "C"), _RO, _RO, _F8, _F8,
                    _F8),
     minimum_norm_path: types.int64(_RO, _RW, _RO, _F8, types.Array(_F8, 2, "C")),
 }

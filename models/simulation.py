@@ -266,21 +266,31 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     desired, desired_v, desired_a = trajectory.q, trajectory.qd, trajectory.qdd
     time = trajectory.time
     # Per step, Python allocates and one compiled call (kernels.loop_step) does the rest:
-    # it records the step into `record` (one row, columns kernels.R_*), advances the
-    # plant, checks it, and computes the next step's demand u and A = Gamma^T into
-    # `work` (kernels.W_*), whence the next problem is made (problem.updated copies them).
-    record = np.zeros((T, kernels.R_SIZE))
-    path = np.concatenate([desired, desired_v, desired_a], axis=1)
-    path.setflags(write=False)
-    work = np.zeros(kernels.W_SIZE)
-    work[kernels.W_LIMIT_POSITION] = limit_position
-    work[kernels.W_LIMIT_ANGLE] = limit_angle
-    work[kernels.W_FEEDFORWARD] = 1.0 if controller.valve_friction_feedforward else 0.0
-    work[kernels.W_JOINT_FAULT] = -1.0
-    work[kernels.W_KP:kernels.W_KP + 4] = controller.kp
-    work[kernels.W_KD:kernels.W_KD + 4] = controller.kd
-    u_next = work[kernels.W_U:kernels.W_U + 4]
-    A_next = work[kernels.W_A:kernels.W_A + 48].reshape(4, 12)
+    # it records the step into `record` (one row a step, columns kernels.R_*; the desired
+    # path written beforehand), advances the plant, checks it, and computes the next
+    # step's demand u and A = Gamma^T into `work` (kernels.W_*), whence the next problem
+    # is made (problem.updated copies them).
+    k_ = kernels
+    record = np.zeros((T, k_.R_SIZE))
+    record[:, k_.R_DESIRED:k_.R_DESIRED + 4] = desired
+    record[:, k_.R_DESIRED + 4:k_.R_DESIRED + 8] = desired_v
+    record[:, k_.R_DESIRED + 8:k_.R_DESIRED + 12] = desired_a
+    work = np.zeros(k_.W_SIZE)
+    work[k_.W_LIMIT_POSITION] = limit_position
+    work[k_.W_LIMIT_ANGLE] = limit_angle
+    work[k_.W_FEEDFORWARD] = 1.0 if controller.valve_friction_feedforward else 0.0
+    work[k_.W_JOINT_FAULT] = -1.0
+    work[k_.W_KP:k_.W_KP + 4] = controller.kp
+    work[k_.W_KD:k_.W_KD + 4] = controller.kd
+    u_next = work[k_.W_U:k_.W_U + 4]
+    A_next = work[k_.W_A:k_.W_A + 48].reshape(4, 12)
+
+    def constants() -> np.ndarray:
+        """The loop's constants (kernels.L_*): made anew when a fault changes them."""
+        packed = np.concatenate([plant.model.kernel_constants, nominal.kernel_constants,
+                                 plant.kernel_parameters])
+        packed.setflags(write=False)
+        return packed
 
     def prepare(k: int) -> None:
         """Step ``k``'s demand through the Python methods (the first step, and after a
@@ -291,7 +301,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         u_next[:] = controller.demand(q_meas, qd_meas, desired[k], desired_v[k],
                                       desired_a[k], t)
         A_next[:] = controller.data.Gamma.T
-        work[kernels.W_CLOSURE] = plant.data.closure
+        work[k_.W_CLOSURE] = plant.data.closure
 
     prepare(0)
     # The actuator set's problem, validated once; each step's is this one updated with
@@ -300,11 +310,9 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     updated = controller.actuators.problem(A_next, u_next).updated
     bounded = controller.rate is not None
     allocate, reallocate, every = alloc.allocate, alloc.reallocate, controller.search_every
-    loop_step, nominal_k, plant_k = kernels.loop_step, nominal.kernel_constants, \
-        plant.model.kernel_constants
+    loop_step, loop_constants = k_.loop_step, constants()
     plant_data, state, demand_data = plant.data.buffer, plant.state, controller.data.buffer
-    parameters = plant.kernel_parameters
-    no_commands = np.zeros(8)
+    no_commands = np.zeros(0)
     weights_rec: np.ndarray | None = None
     statuses = dict.fromkeys((s.value for s in Status), 0)
     current, run = None, 0   # statuses are counted by runs (a run of one status is common)
@@ -315,9 +323,9 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     for k in range(T):
         if k == fault_step:
             plant.fail(fault)
-            parameters = plant.kernel_parameters
+            loop_constants = constants()
             if plant._joint_fault is not None:
-                work[kernels.W_JOINT_FAULT], work[kernels.W_JOINT_VALUE] = plant._joint_fault
+                work[k_.W_JOINT_FAULT], work[k_.W_JOINT_VALUE] = plant._joint_fault
             if fault.controller_told:
                 controller.fail(fault)
                 bounded = True
@@ -330,7 +338,8 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             problem = updated(A_next, u_next)
         allocation = (allocate if k % every == 0 else reallocate)(problem, previous)
         tau = previous = allocation.tau
-        controller._previous_tau = tau
+        if bounded:
+            controller._previous_tau = tau
         status = allocation.status
         if status is current:
             run += 1
@@ -350,46 +359,48 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             if weights_rec is None:
                 weights_rec = np.full((T, 12), np.nan)
             weights_rec[k] = weights
-        if commands is None and alive is not None:
-            commands = thrusters.commands(tau[:6], alive)
-        has_commands = commands is not None
+        if commands is None:
+            if alive is None:
+                commands = no_commands
+            else:
+                commands = thrusters.commands(tau[:6], alive)
+        else:  # the allocator's own commands (as Plant.step takes them)
+            commands = np.asarray(commands, dtype=float).ravel()
+            if commands.shape != (8,):
+                _finish_step(k_.LOOP_BAD_SHAPE, k, plant, prepare, tau, commands, time,
+                             desired, limit_position, limit_angle, work)
         try:
-            code = loop_step(plant_k, nominal_k, parameters, plant_data, state, demand_data,
-                             work, path, record, k, tau,
-                             commands if has_commands else no_commands, has_commands,
-                             allocation.solve_time, allocation.residual,
+            code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
+                             commands, allocation.solve_time, allocation.residual,
                              allocation.bound_violation)
         except TypeError:  # not float64 arrays (an allocator's own types): convert once
             tau = np.asarray(tau, dtype=float).ravel()
-            if has_commands:
-                commands = np.asarray(commands, dtype=float).ravel()
-            code = loop_step(plant_k, nominal_k, parameters, plant_data, state, demand_data,
-                             work, path, record, k, tau,
-                             commands if has_commands else no_commands, has_commands,
-                             float(allocation.solve_time), float(allocation.residual),
+            code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
+                             commands, float(allocation.solve_time), float(allocation.residual),
                              float(allocation.bound_violation))
         if code != 0.0:
-            if code == kernels.LOOP_LAST:
-                record[k, kernels.R_COMMANDS:kernels.R_COMMANDS + 8] = (
-                    thrusters.commands(tau[:6]) if commands is None else np.asarray(commands))
+            if code == k_.LOOP_LAST:
+                record[k, k_.R_COMMANDS:k_.R_COMMANDS + 8] = (
+                    thrusters.commands(tau[:6]) if commands is no_commands else commands)
             else:
-                _finish_step(code, k, plant, prepare, tau, commands, time, desired,
+                _finish_step(code, k, plant, prepare, tau,
+                             None if commands is no_commands else commands, time, desired,
                              limit_position, limit_angle, work)
     if current is not None:
         statuses[current.value] += run
+    controller._previous_tau = previous
 
     def series(column: int, width: int | None = None) -> np.ndarray:
         if width is None:
             return record[:, column].copy()
         return record[:, column:column + width].copy()
 
-    q_rec, qd_rec, q_all_rec = series(kernels.R_Q, 4), series(kernels.R_QD, 4), \
-        series(kernels.R_Q_ALL, 10)
-    measured_rec, u_rec = series(kernels.R_MEASURED), series(kernels.R_U, 4)
-    tau_rec, applied_rec = series(kernels.R_TAU, 12), series(kernels.R_APPLIED, 12)
-    cmd_rec, alloc_time = series(kernels.R_COMMANDS, 8), series(kernels.R_ALLOC_TIME)
-    residual_rec, bound_rec = series(kernels.R_RESIDUAL), series(kernels.R_BOUND)
-    unmet_rec, violation = series(kernels.R_UNMET, 4), series(kernels.R_CLOSURE)
+    q_rec, qd_rec, q_all_rec = series(k_.R_Q, 4), series(k_.R_QD, 4), series(k_.R_Q_ALL, 10)
+    measured_rec, u_rec = series(k_.R_MEASURED), series(k_.R_U, 4)
+    tau_rec, applied_rec = series(k_.R_TAU, 12), series(k_.R_APPLIED, 12)
+    cmd_rec, alloc_time = series(k_.R_COMMANDS, 8), series(k_.R_ALLOC_TIME)
+    residual_rec, bound_rec = series(k_.R_RESIDUAL), series(k_.R_BOUND)
+    unmet_rec, violation = series(k_.R_UNMET, 4), series(k_.R_CLOSURE)
     searched_rec = np.arange(T) % every == 0
     error = q_rec - desired
     result = SimulationResult(
