@@ -221,3 +221,34 @@ def test_newton_step_solves_an_equality_constrained_quadratic_in_one_step():
     values = _values([0.0, 1.0], [0.0], [[1.0, 0.0]], [[2, 0], [0, 0]])
     assert nn.newton_step(values, store, states, work, 2, 1) == -1.0
     np.testing.assert_allclose(store[parts["x"]], [0.75, 0.25])
+
+
+def _counting(call, paths: Counter):
+    def counted(problem, warm_start=None):
+        result = call(problem, warm_start)
+        paths[result.info.get("path")] += 1
+        return result
+    return counted
+
+
+def test_the_uvms_valve_turn_is_tracked_and_matches_ipopt_at_every_step():
+    from models import load_params, simulate
+    from models.simulation import make_run_allocator
+
+    params = load_params()
+    runs, paths = {}, Counter()
+    for tracking in (True, False):
+        allocator, _ = make_run_allocator("nlp:ipopt", params, {"tracking": tracking})
+        if tracking:
+            for name in ("allocate", "reallocate"):
+                setattr(allocator, name, _counting(getattr(allocator, name), paths))
+        runs[tracking] = simulate(allocator, duration=1.1, turn_deg=2.0, params=params)
+    tracked, ipopt = runs[True], runs[False]
+    steps = tracked.time.size
+    assert tracked.summary["status_counts"]["optimal"] == steps
+    assert ipopt.summary["status_counts"]["optimal"] == steps
+    assert paths["ipopt"] == 1 and paths["newton"] == steps - 1, paths
+    np.testing.assert_allclose(tracked.tau, ipopt.tau, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(tracked.thruster_commands, ipopt.thruster_commands, rtol=0,
+                               atol=1e-7)
+    np.testing.assert_allclose(tracked.q_u, ipopt.q_u, rtol=0, atol=1e-10)
