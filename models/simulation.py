@@ -27,7 +27,7 @@ from .paper import PAPER_ALLOCATORS
 from .params import Params, load_params
 from .plant import Fault, Plant
 from .thrusters import COMMAND_NAMES, ThrusterActuatorModel
-from .trajectory import desired_trajectory
+from .trajectory import DesiredTrajectory, desired_trajectory
 
 
 @dataclass(frozen=True)
@@ -188,6 +188,30 @@ def _check_duration(params: Params, duration: float) -> None:
                      f"of ramps): give duration >= {motion:.3f}{hint}")
 
 
+_TRAJECTORIES: dict[tuple, DesiredTrajectory] = {}
+_TRAJECTORIES_KEPT = 4
+
+
+def _desired_trajectory(model: UvmsModel, duration: float, dt: float) -> DesiredTrajectory:
+    """:func:`models.desired_trajectory`, kept for the process (its last few, arrays made
+    read-only): a sweep runs many allocators and seeds on one parameter set, and the path
+    (about 12 ms for 60 s) depends only on the model's geometry, ``trajectory.*``, the
+    duration and the step."""
+    p = model.params
+    key = (model.kernel_constants.tobytes(), duration, dt,
+           *(p[f"trajectory.{name}"] for name in ("start_deg", "turn_deg", "speed_deg_per_s",
+                                                 "ramp_time", "path_steps")))
+    trajectory = _TRAJECTORIES.get(key)
+    if trajectory is None:
+        trajectory = desired_trajectory(model, duration, dt)
+        for array in (trajectory.time, trajectory.q, trajectory.qd, trajectory.qdd):
+            array.setflags(write=False)
+        if len(_TRAJECTORIES) >= _TRAJECTORIES_KEPT:
+            del _TRAJECTORIES[next(iter(_TRAJECTORIES))]
+        _TRAJECTORIES[key] = trajectory
+    return trajectory
+
+
 def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 0,
              params: ParamsLike = None, overrides: Mapping[str, Any] | None = None,
              turn_deg: float | None = None, search_period: float | None = None,
@@ -247,7 +271,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     if not (period > 0 and math.isfinite(period)):
         raise ValueError(f"search_period must be > 0 seconds, got {search_period!r}")
     nominal = UvmsModel.from_params(p)
-    trajectory = desired_trajectory(nominal, float(duration), dt)
+    trajectory = _desired_trajectory(nominal, float(duration), dt)
     alloc, label = make_run_allocator(allocator, p, allocator_options)
     controller = Controller(nominal, alloc, max(1, round(period / dt)))
     fault = Fault.from_params(p)
@@ -391,9 +415,10 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     controller._previous_tau = previous
 
     def series(column: int, width: int | None = None) -> np.ndarray:
+        # The result's series are views of the record (disjoint columns), not copies.
         if width is None:
-            return record[:, column].copy()
-        return record[:, column:column + width].copy()
+            return record[:, column]
+        return record[:, column:column + width]
 
     q_rec, qd_rec, q_all_rec = series(k_.R_Q, 4), series(k_.R_QD, 4), series(k_.R_Q_ALL, 10)
     measured_rec, u_rec = series(k_.R_MEASURED), series(k_.R_U, 4)
@@ -404,7 +429,8 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     searched_rec = np.arange(T) % every == 0
     error = q_rec - desired
     result = SimulationResult(
-        allocator=label, time=trajectory.time, q_u=q_rec, q_u_desired=desired.copy(),
+        allocator=label, time=trajectory.time.copy(), q_u=q_rec,
+        q_u_desired=series(k_.R_DESIRED, 4),
         q_u_error=error, qd_u=qd_rec, q_all=q_all_rec,
         valve_angle_deg=np.degrees(q_rec[:, 3]), valve_error_deg=np.degrees(error[:, 3]),
         valve_measured_deg=np.degrees(measured_rec), u=u_rec, tau=tau_rec,
