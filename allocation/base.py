@@ -113,6 +113,20 @@ class Outcome(NamedTuple):
     proven: bool = False
 
 
+def warm_up_problem(n: int = 5) -> AllocationProblem:
+    """The problem :meth:`Allocator.warm_up` allocates: two rows, ``max(n, 5)`` actuators
+    (a pattern of five repeated), an active bound and a zero cost among them. Two rows
+    and five actuators at least: numpy's reductions take other code paths on arrays of
+    one element than on longer ones, loaded on their first use too."""
+    n = max(int(n), 5)
+    def tiled(*values):
+        return np.resize(np.array(values, dtype=float), n)
+
+    A = np.vstack([tiled(1.0, 1.0, 0.5, 0.0, 0.2), tiled(0.0, 0.5, 1.0, 1.0, -0.3)])
+    return AllocationProblem(A, [1.5, 0.5], tiled(0.0, 1.0, 1.0, 0.0, 2.0),
+                             tiled(-1.0, -1.0, 0.0, -1.0, -1.0), tiled(1.0, 0.25, 1.0, 1.0, 1.0))
+
+
 def demand_met(problem: AllocationProblem, residual: float,
                tau: np.ndarray | None = None) -> bool:
     """Whether ``residual`` (max abs of ``A tau - b``) meets the demand tolerance
@@ -378,11 +392,7 @@ class Allocator(ABC):
             from .qp.certificate import compile_kernels  # allocation.qp imports this module
 
             compile_kernels()  # the recovery paths' kernels too, not only the fast path's
-        # Two rows and five actuators: numpy's reductions take other code paths on
-        # arrays of one element than on longer ones, loaded on their first use too.
-        problem = AllocationProblem([[1.0, 1.0, 0.5, 0.0, 0.2], [0.0, 0.5, 1.0, 1.0, -0.3]],
-                                    [1.5, 0.5], [0.0, 1.0, 1.0, 0.0, 2.0],
-                                    [-1.0, -1.0, 0.0, -1.0, -1.0], [1.0, 0.25, 1.0, 1.0, 1.0])
+        problem = warm_up_problem(self._warm_up_actuators())
         # The allocator's state afterwards is what it was before (the previous commands
         # of a rate limit, a search's last weights): only libraries and kernels stay.
         state = {key: copy.copy(value) if isinstance(value, dict | list) else value
@@ -394,6 +404,29 @@ class Allocator(ABC):
                 pass
         vars(self).clear()
         vars(self).update(state)
+
+    def prepare_for(self, problem: AllocationProblem) -> None:
+        """Build now what the first :meth:`allocate` of problems like ``problem`` would
+        (solvers of its shape, a first solution to track), so that a controller's first
+        step costs what the others do; what :meth:`allocate` returns afterwards is what
+        it would have returned (state that shapes results, such as previous commands or
+        a search's weights, is not changed). A controller calls it with its first
+        problem before its loop. Nothing to do here; ``nlp:ipopt`` with a model builds
+        and solves (:meth:`allocation.nlp.NlpAllocator.prepare_for`).
+
+        Raises
+        ------
+        ValueError
+            As :meth:`allocate`, for a problem this allocator cannot take.
+        """
+        _check_call(problem, None)
+        self._validate(problem)
+
+    def _warm_up_actuators(self) -> int:
+        """Actuators of the warm-up problem: at least what this allocator's configuration
+        needs (fixed weights, counted actuators, a model's indices), so that the warm-up
+        runs the real code; 5 for an allocator that fits any size."""
+        return 5
 
     def _validate(self, problem: AllocationProblem) -> None:  # noqa: B027 (optional hook)
         """Raise ValueError if this allocator's configuration does not fit ``problem``

@@ -33,7 +33,7 @@ import numpy as np
 
 from . import nlp_newton
 from .actuators import ActuatorModel
-from .base import Allocator, AllocatorTags, Outcome
+from .base import NUMERICAL_ERRORS, Allocator, AllocatorTags, Outcome
 from .problem import AllocationProblem
 from .qp.formulation import (
     is_feasible,
@@ -216,6 +216,26 @@ class NlpAllocator(Allocator):
             raise ValueError(f"nlp:ipopt: bad option(s) {sorted(options)}: {exc}") from None
         if status == "Invalid_Option":
             raise ValueError(f"nlp:ipopt: IPOPT refuses option(s) {sorted(options)}")
+
+    def prepare_for(self, problem: AllocationProblem) -> None:
+        """Build the NLP of ``problem``'s shape and, with a model and ``tracking``, solve
+        ``problem`` with IPOPT and keep its optimum to track: the next :meth:`allocate`
+        of a nearby problem is then a Newton step (:mod:`allocation.nlp_newton`). The
+        previous commands (rate limits) stay as they were."""
+        super().prepare_for(problem)
+        self._built_for(problem)
+        if self.actuator_model is None or not self.tracking:
+            return
+        previous = self.previous_commands.copy()
+        try:
+            self._solve(problem, None)
+        except (ValueError, *NUMERICAL_ERRORS):
+            self._tracked = None  # left for the real calls to report
+        self.previous_commands = previous
+
+    def _warm_up_actuators(self) -> int:
+        model = self.actuator_model
+        return 5 if model is None or not model.indices else max(model.indices) + 1
 
     def warm_up(self) -> None:
         """The base class's warm-up, and with a model the tracking kernels

@@ -213,6 +213,9 @@ class WeightedPseudoinverse(Allocator):
         if self.saturate is not None:  # per instance: this one keeps the bounds
             self.tags = AllocatorTags(respects_bounds=True)
 
+    def _warm_up_actuators(self) -> int:
+        return 5 if self.weights is None else self.weights.size
+
     def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
         """The weights used on ``problem`` (or on any problem of this actuator set).
 

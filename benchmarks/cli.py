@@ -34,6 +34,8 @@ SUBCOMMANDS = {
                 "every allocator's runtime, statuses and gap on a seeded problem set "
                 "(--problems: uvms, bluerov2_heavy, hexarotor, families)"),
     "taguchi": ("benchmarks.taguchi_bench", "the paper's Taguchi search against the optimum"),
+    "coldstart": ("benchmarks.coldstart_bench",
+                  "what the first allocate costs in a fresh process, per allocator"),
     "study": ("benchmarks.study_bench",
               "how robust the paper's claims are: a seeded Monte Carlo study over plausible "
               "robots, plant errors and scenarios"),

@@ -302,6 +302,13 @@ class TaguchiAllocator(Allocator):
         plan = self._plans[n] = _Plan(SearchPlan(n, array, self.s_scale), d0)
         return plan
 
+    def _warm_up_actuators(self) -> int:
+        if self.initial_weights is not None:
+            return self.initial_weights.size
+        if isinstance(self.counted, np.ndarray) and self.counted.size:
+            return int(self.counted.max()) + 1
+        return 5
+
     def _validate(self, problem: AllocationProblem) -> None:
         self._plan(problem.n)
 

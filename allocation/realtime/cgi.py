@@ -254,6 +254,9 @@ class CascadedGeneralizedInverse(Allocator):
     def __init__(self, weights=None) -> None:
         self.weights = _wpi.fixed_weights(weights)
 
+    def _warm_up_actuators(self) -> int:
+        return 5 if self.weights is None else self.weights.size
+
     def weights_for(self, problem: AllocationProblem | ActuatorSet) -> np.ndarray:
         """The weights used on ``problem`` (ValueError if fixed ``weights`` do not fit)."""
         return _wpi.weights_for(self.weights, problem)
