@@ -31,8 +31,7 @@ import zlib
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from functools import cache
-from time import perf_counter
+from functools import cache, partial
 from typing import Any
 
 import numpy as np
@@ -60,8 +59,17 @@ from .options import (
     settings,
 )
 from .report import STATUS_HEADERS, format_table, percentile, status_columns, status_counts
-from .sweep import run_tasks
-from .valve_bench import load_average, pool_figures, print_pool, task_clock, task_times
+from .sweep import Split, run_sweep
+from .valve_bench import (
+    call_cost_us,
+    load_average,
+    pool_figures,
+    print_pool,
+    step_cost_us,
+    task_clock,
+    task_times,
+    warm_up,
+)
 
 REFERENCE = "qp"
 """The exact allocator run as the reference when the run compares no exact allocator."""
@@ -182,7 +190,8 @@ def record_problems(task: SnapshotTask) -> tuple[list[AllocationProblem], list[f
 
 
 def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
-    """Record a task's problems and solve them with every allocator (a sweep task).
+    """Record a task's problems and solve them with every allocator, in this process
+    (:func:`record_task`, its parts and their join).
 
     Returns
     -------
@@ -191,17 +200,92 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
         problem when no allocator of the task is exact, else None), and per allocator
         lists over the problems: ``objective``, ``residual``, ``bound_violation``,
         ``status``, ``time_s`` (``repeat`` per problem); ``task_wall_s``, ``task_cpu_s`` (the
-        whole task's wall and CPU time).
+        whole task's wall and CPU time: recording and every part).
+    """
+    split = record_task(task)
+    return split.join([function(part) for function, part in split.parts])
+
+
+@dataclass(frozen=True)
+class SnapshotPart:
+    """Some allocators of a task on its recorded problems (a sweep task of its own).
+
+    ``problems`` holds each problem's ``(A, b, cost, lower, upper, names)``;
+    ``reference``: this part also runs ``qp`` as the reference (:data:`REFERENCE`).
+    """
+
+    problems: tuple[tuple[Any, ...], ...]
+    allocators: tuple[str, ...]
+    reference: bool
+    repeat: int
+
+
+def record_task(task: SnapshotTask) -> Split:
+    """Record a task's problems (a sweep task); its allocators then run as parts
+    (:func:`evaluate_part`), grouped by :func:`allocator_groups`, and
+    :func:`join_parts` puts their results together as :func:`snapshot_task`'s.
+
+    Every allocator makes the same calls in the same order whatever its part (one
+    untimed call on the first problem, then ``repeat`` calls per problem), so the parts
+    change no result: only when each allocator is timed (within a part the allocators
+    are interleaved per call, as a change of machine load should hit them alike).
     """
     start = task_clock()
     problems, times = record_problems(task)
+    fallback = not any(is_exact(name) for name in task.allocators)
+    data = tuple((p.A, p.b, p.cost, p.lower, p.upper, p.names) for p in problems)
+    items = [*([None] if fallback else []), *task.allocators]
+    groups = allocator_groups(items, len(problems) * task.repeat)
+    parts = tuple((evaluate_part, SnapshotPart(data, tuple(n for n in group if n is not None),
+                                               None in group, task.repeat))
+                  for group, _ in groups)
+    join = partial(join_parts, times=times, allocators=task.allocators, fallback=fallback,
+                   recording=task_times(start))
+    return Split(parts, join, tuple(cost for _, cost in groups))
+
+
+def record_cost(task: SnapshotTask) -> float:
+    """A recording run's estimated CPU time, s (the sweep starts the longest first)."""
+    return 1e-3 * task.duration * step_cost_us("fixed")
+
+
+def allocator_groups(names: Sequence[str | None], calls: int) -> list[tuple[list, float]]:
+    """The allocators of a task's parts (None: the reference) with their estimated CPU
+    time (s): ``calls`` calls each at :func:`benchmarks.valve_bench.call_cost_us`, packed
+    first-fit by decreasing cost into parts of at most a quarter of the total or the
+    costliest allocator, whichever is more (so that the sweep's last parts are short)."""
+    costs = {name: 1e-6 * calls * call_cost_us(REFERENCE if name is None else name)
+             for name in names}
+    if not costs:
+        return []
+    capacity = max(max(costs.values()), 0.25 * sum(costs.values()))
+    groups: list[tuple[list, float]] = []
+    for name in sorted(costs, key=lambda n: -costs[n]):
+        for index, (group, total) in enumerate(groups):
+            if total + costs[name] <= capacity:
+                groups[index] = ([*group, name], total + costs[name])
+                break
+        else:
+            groups.append(([name], costs[name]))
+    return groups
+
+
+def evaluate_part(part: SnapshotPart) -> dict[str, Any]:
+    """Solve a task's problems with a part's allocators (and the reference).
+
+    Returns
+    -------
+    dict
+        ``reference`` (objective and status lists, or None), ``allocators`` (name ->
+        the lists of :func:`snapshot_task`), ``task_wall_s``, ``task_cpu_s``.
+    """
+    start = task_clock()
+    problems = [AllocationProblem(*problem) for problem in part.problems]
     # nlp:* gets no thruster model here (unlike in the closed loop): every allocator
     # solves the same generalized problem, so that their objectives compare.
-    allocators = {name: make_named_allocator(name) for name in task.allocators}
-    fallback = not any(is_exact(allocator) for allocator in allocators.values())
-    reference = make_allocator(REFERENCE) if fallback else None
-    out: dict[str, Any] = {"times": times,
-                           "reference": {"objective": [], "status": []} if fallback else None,
+    allocators = {name: make_named_allocator(name) for name in part.allocators}
+    reference = make_allocator(REFERENCE) if part.reference else None
+    out: dict[str, Any] = {"reference": {"objective": [], "status": []} if reference else None,
                            "allocators": {name: {"objective": [], "residual": [],
                                                  "bound_violation": [], "status": [],
                                                  "time_s": []} for name in allocators}}
@@ -216,7 +300,7 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
             exact = reference.allocate(problem)
             out["reference"]["objective"].append(exact.objective)
             out["reference"]["status"].append(exact.status.value)
-        for repetition in range(task.repeat):
+        for repetition in range(part.repeat):
             # Interleaved, so that a change of machine load hits every allocator alike.
             for name, allocator in allocators.items():
                 allocation = allocator.allocate(problem)
@@ -228,6 +312,24 @@ def snapshot_task(task: SnapshotTask) -> dict[str, Any]:
                     entry["bound_violation"].append(allocation.bound_violation)
                     entry["status"].append(allocation.status.value)
     out.update(task_times(start))
+    return out
+
+
+def join_parts(parts: Sequence[dict[str, Any]], *, times: list[float],
+               allocators: Sequence[str], fallback: bool,
+               recording: dict[str, float]) -> dict[str, Any]:
+    """A task's result (:func:`snapshot_task`'s) from its parts' (:func:`evaluate_part`),
+    allocators in the task's order; the task's times are its recording's plus its
+    parts'."""
+    found = {name: entry for part in parts for name, entry in part["allocators"].items()}
+    reference = next((part["reference"] for part in parts if part["reference"] is not None),
+                     None)
+    out: dict[str, Any] = {"times": times,
+                           "reference": ({"objective": [], "status": []} if fallback and
+                                         reference is None else reference),
+                           "allocators": {name: found[name] for name in allocators}}
+    for key in ("task_wall_s", "task_cpu_s"):
+        out[key] = recording[key] + sum(part[key] for part in parts)
     return out
 
 
@@ -364,14 +466,16 @@ def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequenc
     sweep's speed-up: :func:`benchmarks.valve_bench.pool_figures`)."""
     tasks = snapshot_tasks(names, scenarios, seeds, count=count, repeat=repeat,
                            duration=duration, params=params, overrides=overrides)
-    load, start = load_average(), perf_counter()
-    results = run_tasks(snapshot_task, tasks, workers=workers, scheduler=scheduler,
-                        description="snapshots", progress=progress)
-    sweep_wall = perf_counter() - start
+    load = load_average()
+    # Every task records its problems, then its allocators run as parts, longest first.
+    sweep = run_sweep(record_task, tasks, workers=workers, scheduler=scheduler,
+                      description="snapshots", progress=progress, cost=record_cost,
+                      warm=(warm_up, ("fixed", *names, REFERENCE)), splits=True)
+    results = sweep.results
     report = summarize_snapshots(tasks, results, budget_s=budget_s,
                                  search_budget_s=search_budget_s,
                                  gap_floor=settings()["snapshots"]["gap_floor"])
-    report["pool"] = pool_figures(results, sweep_wall, workers, scheduler, load)
+    report["pool"] = pool_figures(results, sweep.wall_s, workers, scheduler, load, sweep)
     return report
 
 

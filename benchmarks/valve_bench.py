@@ -34,7 +34,7 @@ from .options import (
     settings,
 )
 from .report import STATUS_HEADERS, change_table, format_table, status_columns
-from .sweep import default_workers, run_tasks
+from .sweep import Sweep, default_workers, run_sweep
 
 TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
 """Wall-time targets of a 60 s run (s)."""
@@ -42,6 +42,24 @@ ALLOCATOR_SHARE_TARGETS = {"qp": 2.0}
 """Targets of a run's wall time over the sum of its allocator calls (same run)."""
 POOL_EFFICIENCY_TARGET = 0.8
 """Target of a sweep's speed-up per worker process (issue 10: >= 0.8 N on N workers)."""
+STEP_COST_US = {"fixed": 28.0, "taguchi": 37.0, "qp": 16.0, "nlp:ipopt": 47.0, "cgi": 31.0,
+                "fxp": 25.0, "wls": 20.0, "wpi": 28.0, "dir": 1500.0}
+"""Rough CPU time of a closed-loop step per allocator (us: model, controller, plant and
+the allocation; 60 s runs, ``--workers 1``, the 2-core machine): the estimates that
+start a sweep's longest runs first (:func:`valve_cost`). Only the order in which a sweep
+starts its tasks depends on these, never a result."""
+DEFAULT_STEP_COST_US = 100.0
+"""The estimate of an allocator missing from :data:`STEP_COST_US`."""
+CALL_COST_US = {"fixed": 15.0, "wpi": 15.0, "taguchi": 90.0, "qp": 12.0, "cgi": 20.0,
+                "wls": 10.0, "fxp": 15.0, "dir": 1500.0, "nlp:ipopt": 2200.0,
+                "qp:daqp": 120.0, "qp:quadprog": 140.0, "qp:piqp": 150.0,
+                "qp:proxqp": 200.0, "qp:osqp": 900.0, "qp:clarabel": 1000.0,
+                "qp:highs": 1300.0}
+"""Rough CPU time of one allocation of a recorded problem per allocator (us, medians of
+``uvms-bench snapshots`` on the 2-core machine): the estimates of the snapshot sweep's
+parts (:func:`benchmarks.snapshots_bench.allocator_groups`)."""
+DEFAULT_CALL_COST_US = 500.0
+"""The estimate of an allocator missing from :data:`CALL_COST_US`."""
 JOINTS = ("W1", "W2", "W3", "C1", "C2", "C3")
 VEHICLE = ("Fx", "Fy", "Mz")
 WEIGHT_NAMES = ("w_x", "w_y", "w_z", "w_phi", "w_theta", "w_psi",
@@ -60,6 +78,39 @@ class ValveTask:
     duration: float
     search_period: float | None
     plot_every: int
+
+
+def call_cost_us(name: str) -> float:
+    """The rough cost of one allocation of ``name`` (:data:`CALL_COST_US`)."""
+    return CALL_COST_US.get(name, DEFAULT_CALL_COST_US)
+
+
+def step_cost_us(name: str) -> float:
+    """The rough cost of one closed-loop step with ``name`` (:data:`STEP_COST_US`)."""
+    return STEP_COST_US.get(name, DEFAULT_STEP_COST_US)
+
+
+def valve_cost(task: ValveTask) -> float:
+    """A run's estimated CPU time (s): its 1 ms control steps at :func:`step_cost_us`
+    (the sweep starts the longest first)."""
+    return 1e-3 * task.duration * step_cost_us(task.allocator)
+
+
+def warm_up(names: Sequence[str]) -> None:
+    """A sweep worker's warm-up before its first task: the model's compiled kernels and
+    every allocator of ``names`` made once (their kernels and solver libraries loaded,
+    :func:`allocation.make_allocator`), so that no task pays for them. Errors are the
+    tasks' to report."""
+    from models import kernels
+
+    from .options import make_named_allocator
+
+    kernels.load()
+    for name in names:
+        try:
+            make_named_allocator(name)
+        except Exception:  # the task that makes it reports the error
+            continue
 
 
 def valve_task(task: ValveTask) -> dict[str, Any]:
@@ -305,25 +356,37 @@ def task_times(start: tuple[float, float]) -> dict[str, float]:
 
 
 def pool_figures(results: Sequence[dict[str, Any]], sweep_wall: float, workers: int | None,
-                 scheduler: str | None, load_before: float | None = None) -> dict[str, Any]:
+                 scheduler: str | None, load_before: float | None = None,
+                 sweep: Sweep | None = None) -> dict[str, Any]:
     """The speed-up of a sweep, measured in the same run.
 
     ``speedup`` is the tasks' own CPU time summed (what one process on an idle core spends
     on them: a task that waits for a core, on a shared machine, does not count its wait)
-    over the sweep's wall time (pool start-up, imbalance and result transfer included);
-    ``per_worker`` is that over the worker count ``N = min(workers, tasks)`` (None on a
-    Dask cluster, whose size is its own). ``tasks_wall_s`` (their wall times summed) is
-    larger than ``tasks_cpu_s`` when the machine was busy; ``per_worker`` is the product of
-    ``busy`` (the share of the sweep the workers spent in tasks: what the pool itself
-    loses to start-up, imbalance and transfer) and ``cpu_share`` (the share of the tasks'
-    wall time the machine gave them a core). ``load_before`` is the load average when the
-    sweep started (``os.getloadavg``).
+    over the sweep's wall time (pool start-up, warm-up, imbalance and result transfer
+    included); ``per_worker`` is that over the worker count ``N`` (None on a Dask cluster
+    without ``sweep``). ``tasks_wall_s`` (their wall times summed) is larger than
+    ``tasks_cpu_s`` when the machine was busy; ``per_worker`` is the product of ``busy``
+    (the share of the sweep the workers spent in tasks: what the pool itself loses to
+    start-up, warm-up, imbalance and transfer) and ``cpu_share`` (the share of the tasks'
+    wall time the machine gave them a core). ``load_before`` is the load average when
+    the sweep started (``os.getloadavg``).
+
+    With ``sweep`` (:func:`benchmarks.sweep.run_sweep`'s), the times are its units' (every
+    task and part, warm-up excluded: a worker's warm-up counts as its idle time, the
+    serial run's included), ``N`` its workers (a Dask cluster's threads), and the idle
+    worker time is split per worker (means, s): ``startup_s`` before its first task
+    (pool start-up and warm-up), ``tail_s`` after its last one, ``gaps_s`` between.
     """
     tasks = len(results)
-    n = None if scheduler is not None else min(default_workers() if workers is None
-                                                else workers, max(tasks, 1))
-    cpu = float(sum(result["task_cpu_s"] for result in results))
-    wall = float(sum(result["task_wall_s"] for result in results))
+    if sweep is not None:
+        n, sweep_wall = sweep.workers, sweep.wall_s
+        cpu = float(sum(unit.cpu_s for unit in sweep.units))
+        wall = float(sum(unit.wall_s for unit in sweep.units))
+    else:
+        n = None if scheduler is not None else min(default_workers() if workers is None
+                                                    else workers, max(tasks, 1))
+        cpu = float(sum(result["task_cpu_s"] for result in results))
+        wall = float(sum(result["task_wall_s"] for result in results))
     speedup = cpu / sweep_wall if sweep_wall > 0 else float("nan")
     per_worker = speedup / n if n else None
     # per_worker = busy * cpu_share: how much of the sweep the workers spent in tasks
@@ -331,12 +394,43 @@ def pool_figures(results: Sequence[dict[str, Any]], sweep_wall: float, workers: 
     # in tasks the machine gave them a core.
     busy = wall / (n * sweep_wall) if n and sweep_wall > 0 else None
     cpu_share = cpu / wall if wall > 0 else float("nan")
-    return {"tasks": tasks, "workers": n, "scheduler": scheduler, "sweep_wall_s": sweep_wall,
-            "tasks_cpu_s": cpu, "tasks_wall_s": wall, "speedup": speedup,
-            "per_worker": per_worker, "busy": busy, "cpu_share": cpu_share,
-            "target_per_worker": POOL_EFFICIENCY_TARGET,
-            "met": None if per_worker is None or n == 1 else per_worker >= POOL_EFFICIENCY_TARGET,
-            "load_before": load_before, "cpus": os.cpu_count()}
+    figures = {"tasks": tasks, "workers": n, "scheduler": scheduler, "sweep_wall_s": sweep_wall,
+               "tasks_cpu_s": cpu, "tasks_wall_s": wall, "speedup": speedup,
+               "per_worker": per_worker, "busy": busy, "cpu_share": cpu_share,
+               "target_per_worker": POOL_EFFICIENCY_TARGET,
+               "met": None if per_worker is None or n == 1
+               else per_worker >= POOL_EFFICIENCY_TARGET,
+               "load_before": load_before, "cpus": os.cpu_count()}
+    if sweep is not None:
+        figures.update(units=len(sweep.units), warm_s=sweep.warm_s, **idle_split(sweep))
+    return figures
+
+
+def idle_split(sweep: Sweep) -> dict[str, float | None]:
+    """Where the workers' idle time of a sweep went, per worker (means, s): before its
+    first call (``startup_s``), after its last (``tail_s``), between (``gaps_s``). None
+    when the units' clocks are not this machine's (a remote Dask cluster) or a worker
+    ran nothing (counted as idle throughout in ``startup_s``)."""
+    none = {"startup_s": None, "tail_s": None, "gaps_s": None}
+    n = sweep.workers
+    units = sweep.units
+    if not n or not units or any(unit.start_s < sweep.start_s or unit.end_s > sweep.end_s
+                                 for unit in units):
+        return none
+    by_worker: dict[str, list[Any]] = {}
+    for unit in units:
+        by_worker.setdefault(unit.worker, []).append(unit)
+    if len(by_worker) > n:
+        return none
+    startup = tail = gaps = 0.0
+    for worker_units in by_worker.values():
+        first = min(unit.start_s for unit in worker_units)
+        last = max(unit.end_s for unit in worker_units)
+        startup += first - sweep.start_s
+        tail += sweep.end_s - last
+        gaps += (last - first) - sum(unit.wall_s for unit in worker_units)
+    startup += (n - len(by_worker)) * sweep.wall_s  # workers that ran nothing
+    return {"startup_s": startup / n, "tail_s": tail / n, "gaps_s": gaps / n}
 
 
 def load_average() -> float | None:
@@ -362,6 +456,10 @@ def print_pool(pool: dict[str, Any], what: str) -> None:
                  f"{'met' if pool['met'] else 'MISSED'}) = workers busy "
                  f"{100 * pool['busy']:.0f} % of the sweep x a core for "
                  f"{100 * pool['cpu_share']:.0f} % of their task time")
+    if pool.get("startup_s") is not None:
+        line += (f"\nworkers idle (mean per worker): {pool['startup_s']:.2f} s before their "
+                 f"first task (pool start-up, warm-up), {pool['gaps_s']:.2f} s between "
+                 f"tasks, {pool['tail_s']:.2f} s after their last; {pool['units']} calls")
     print(line)
 
 
@@ -374,10 +472,11 @@ def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[in
     plus ``pool``, :func:`pool_figures`)."""
     tasks = valve_tasks(names, scenarios, seeds, duration=duration,
                         search_period=search_period, params=params, overrides=overrides)
-    load, start = load_average(), perf_counter()
-    results = run_tasks(valve_task, tasks, workers=workers, scheduler=scheduler,
-                        description="valve runs", progress=progress)
-    sweep_wall = perf_counter() - start
+    load = load_average()
+    sweep = run_sweep(valve_task, tasks, workers=workers, scheduler=scheduler,
+                      description="valve runs", progress=progress, cost=valve_cost,
+                      warm=(warm_up, tuple(dict.fromkeys(task.allocator for task in tasks))))
+    results = sweep.results
     report, series = summarize_valve(tasks, results)
     # Every further scenario's tables (first seed) as the first one's: the fault and
     # rate-limit scenarios are read apart, not only in the sweep's one-line rows.
@@ -389,7 +488,7 @@ def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[in
                   if task.scenario == scenario and task.seed == first_seed]
         report.setdefault("scenarios", {})[scenario] = summarize_valve(
             [tasks[i] for i in chosen], [results[i] for i in chosen])[0]
-    report["pool"] = pool_figures(results, sweep_wall, workers, scheduler, load)
+    report["pool"] = pool_figures(results, sweep.wall_s, workers, scheduler, load, sweep)
     if plots is not None:
         from .plots import valve_figures
 

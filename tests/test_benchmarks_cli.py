@@ -256,16 +256,20 @@ def test_dask_matches_process_pool(tmp_path, capsys):
     snapshots = ["snapshots", *FAST_TURN, "--count", "4", "--repeat", "1",
                  "--allocators", "qp,taguchi,fixed", "--scenarios", "paper,rusty"]
     valve = ["valve", *VALVE, "--allocators", "fixed,qp", "--seeds", "0,1"]
-    _run(capsys, *snapshots, "--workers", "2", "--json", str(tmp_path / "pool_s.json"))
-    _run(capsys, *valve, "--workers", "2", "--json", str(tmp_path / "pool_v.json"))
+    for workers, kind in (("1", "one"), ("2", "pool")):
+        _run(capsys, *snapshots, "--workers", workers, "--json", str(tmp_path / f"{kind}_s.json"))
+        _run(capsys, *valve, "--workers", workers, "--json", str(tmp_path / f"{kind}_v.json"))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
         address = cluster.scheduler_address
         _run(capsys, *snapshots, "--scheduler", address, "--json", str(tmp_path / "dask_s.json"))
         _run(capsys, *valve, "--scheduler", address, "--json", str(tmp_path / "dask_v.json"))
-    for kind, key in (("s", "allocators"), ("v", "allocators")):
-        pool, dask = _json(tmp_path / f"pool_{kind}.json"), _json(tmp_path / f"dask_{kind}.json")
-        assert _without_timing(pool[key]) == _without_timing(dask[key])
+    # Identical results in this process, on a pool (this process and a worker process,
+    # tasks longest first, snapshot tasks split in parts) and on a Dask cluster.
+    for kind in ("s", "v"):
+        one, pool, dask = (_json(tmp_path / f"{where}_{kind}.json")["allocators"]
+                           for where in ("one", "pool", "dask"))
+        assert _without_timing(one) == _without_timing(pool) == _without_timing(dask)
     runs = _json(tmp_path / "dask_v.json")["allocators"]["qp"]["runs"]
     assert [run["seed"] for run in runs] == [0, 1]
 

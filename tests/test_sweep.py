@@ -1,0 +1,154 @@
+"""benchmarks.sweep: task order, longest first, split tasks, warm-up, the idle split.
+
+No timing is asserted: only which calls ran, where, in which order, with which result.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import partial
+
+import pytest
+
+from benchmarks import sweep
+from benchmarks.sweep import Split, Sweep, Unit, run_sweep, run_tasks
+from benchmarks.valve_bench import idle_split, pool_figures
+
+WARMED: list[str] = []
+
+
+def square(x: int) -> int:
+    return x * x
+
+
+def pid_and_square(x: int) -> tuple[int, int]:
+    return os.getpid(), x * x
+
+
+def fail_on_three(x: int) -> int:
+    if x == 3:
+        raise ValueError("three")
+    return x
+
+
+def warm(tag: str) -> None:
+    WARMED.append(tag)
+
+
+def broken_warm(tag: str) -> None:
+    raise RuntimeError(tag)
+
+
+def total(parts: list[int], *, offset: int) -> int:
+    return offset + sum(parts)
+
+
+def split_in_squares(x: int) -> Split:
+    """x -> x + sum of squares of 0..x-1, as parts; x == 2 splits a part again."""
+    parts = tuple((split_in_squares if (x == 2 and k == 1) else square, k) for k in range(x))
+    return Split(parts, partial(total, offset=x), costs=tuple(float(k) for k in range(x)))
+
+
+def expected(x: int) -> int:
+    return x + sum(expected(k) if (x == 2 and k == 1) else k * k for k in range(x))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_results_in_task_order_whatever_the_cost_order(workers):
+    tasks = list(range(7))
+    result = run_sweep(square, tasks, workers=workers, progress=False, cost=lambda x: x % 3)
+    assert result.results == [x * x for x in tasks]
+    assert sorted(unit.task for unit in result.units) == tasks
+    assert result.workers == workers
+    assert run_tasks(square, tasks, workers=workers, progress=False) == result.results
+
+
+def test_longest_first_in_one_worker():
+    tasks = [3.0, 1.0, 5.0, 2.0, 5.0]
+    result = run_sweep(square, tasks, workers=1, progress=False, cost=lambda x: x)
+    # Longest first; equal costs in task order.
+    assert [unit.task for unit in result.units] == [2, 4, 0, 3, 1]
+    assert all(unit.worker == "this process" for unit in result.units)
+
+
+def test_two_workers_are_this_process_and_a_worker_process():
+    result = run_sweep(pid_and_square, list(range(12)), workers=2, progress=False)
+    assert [r[1] for r in result.results] == [x * x for x in range(12)]
+    assert {unit.worker for unit in result.units} <= {"this process", *(
+        f"pid {pid}" for pid, _ in result.results)}
+    assert all(unit.start_s <= unit.end_s for unit in result.units)
+    assert result.start_s <= min(u.start_s for u in result.units)
+    assert result.end_s >= max(u.end_s for u in result.units)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_split_tasks_join_in_part_order(workers):
+    tasks = [0, 1, 2, 4, 3]
+    result = run_sweep(split_in_squares, tasks, workers=workers, progress=False,
+                       cost=float, splits=True)
+    assert result.results == [expected(x) for x in tasks]
+    # Every task and every part ran once (task 2's second part splits again, in one).
+    assert len(result.units) == len(tasks) + sum(tasks) + 1
+
+
+def test_split_uses_every_worker_for_one_task():
+    result = run_sweep(split_in_squares, [4], workers=2, progress=False, splits=True)
+    assert result.results == [expected(4)] and result.workers == 2
+    assert run_sweep(split_in_squares, [4], workers=2, progress=False).workers == 1
+
+
+def test_warm_runs_in_this_process_before_the_tasks_and_its_errors_are_ignored():
+    WARMED.clear()
+    result = run_sweep(square, [1, 2], workers=1, progress=False, warm=(warm, "w"))
+    assert WARMED == ["w"] and result.results == [1, 4] and result.warm_s is not None
+    assert run_sweep(square, [1, 2], workers=2, progress=False,
+                     warm=(broken_warm, "x")).results == [1, 4]
+    assert run_sweep(square, [1], workers=1, progress=False).warm_s is None
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_task_error_reaches_the_caller(workers):
+    with pytest.raises(ValueError, match="three"):
+        run_tasks(fail_on_three, list(range(6)), workers=workers, progress=False)
+
+
+def test_forkserver_when_threads_run(monkeypatch):
+    """With another thread running, workers come from the forkserver (and warm up)."""
+    monkeypatch.setattr(sweep.threading, "active_count", lambda: 2)
+    result = run_sweep(pid_and_square, list(range(4)), workers=2, progress=False,
+                       warm=(warm, "fs"))
+    assert [r[1] for r in result.results] == [0, 1, 4, 9]
+
+
+def _sweep(units, start=0.0, end=10.0, workers=2) -> Sweep:
+    return Sweep(results=[], units=units, start_s=start, end_s=end, workers=workers)
+
+
+def test_idle_split_per_worker():
+    units = [Unit(0, "a", 1.0, 4.0, 3.0), Unit(1, "a", 5.0, 9.0, 4.0),
+             Unit(2, "b", 2.0, 10.0, 8.0)]
+    split = idle_split(_sweep(units))
+    assert split["startup_s"] == pytest.approx((1.0 + 2.0) / 2)
+    assert split["tail_s"] == pytest.approx((1.0 + 0.0) / 2)
+    assert split["gaps_s"] == pytest.approx((1.0 + 0.0) / 2)
+    # busy + idle = the workers' time
+    busy = sum(u.wall_s for u in units)
+    assert busy + 2 * sum(split.values()) == pytest.approx(2 * 10.0)
+    # A worker that ran nothing idles throughout; foreign clocks give no split.
+    assert idle_split(_sweep(units[:2]))["startup_s"] == pytest.approx((1.0 + 10.0) / 2)
+    assert idle_split(_sweep([Unit(0, "a", 11.0, 12.0, 1.0)]))["startup_s"] is None
+
+
+def test_pool_figures_from_the_sweep_units():
+    units = [Unit(0, "a", 1.0, 4.0, 3.0), Unit(1, "a", 5.0, 9.0, 2.0),
+             Unit(2, "b", 2.0, 10.0, 8.0)]
+    pool = pool_figures([{}] * 3, 99.0, 2, None, 0.5, _sweep(units))
+    assert pool["sweep_wall_s"] == 10.0 and pool["tasks_cpu_s"] == 13.0
+    assert pool["speedup"] == pytest.approx(1.3)
+    assert pool["per_worker"] == pytest.approx(0.65)
+    assert pool["per_worker"] == pytest.approx(pool["busy"] * pool["cpu_share"])
+    assert pool["units"] == 3 and pool["met"] is False
+    # On a Dask cluster the sweep knows its threads: N is defined.
+    dask = Sweep(results=[], units=units, start_s=0.0, end_s=10.0, workers=4,
+                 scheduler="tcp://x:1")
+    assert pool_figures([{}] * 3, 10.0, None, "tcp://x:1", None, dask)["workers"] == 4
