@@ -282,7 +282,8 @@ def dynamics(k, d):
 
 @njit(**_KW)
 def _demand(k, d, q, qd, q_d, qd_d, qdd_d, kp, kd, feedforward, u):
-    """:func:`demand` without the shape checks (the closed-loop step calls it on slices)."""
+    """:func:`demand` without the shape checks (loop_step has the same law inline, on
+    offsets)."""
     closure = _kinematics(k, d, q[0], q[1], q[2], q[3])
     if closure < 0.0:
         return closure
@@ -374,11 +375,13 @@ def plant_measure(nominal, p, d, state):
 
 @njit(**_KW)
 def _realize(t, t0, wrench, w0, commands, c0, has_commands, held, h0, dt, gain, g0,
-             out_commands, o0, out_wrench):
+             out_commands, o0, out_wrench, ow0):
     """ThrusterModel.realize on arrays: ``t[t0:]`` thruster constants, ``wrench[w0:w0+6]``,
     ``commands[c0:c0+8]`` (used when ``has_commands``), ``held[h0:h0+8]`` the previous
     held commands, overwritten with the new ones; ``gain[g0:g0+4]``. Writes the commands
-    to ``out_commands[o0:o0+8]`` and the produced body wrench to ``out_wrench`` (6)."""
+    to ``out_commands[o0:o0+8]`` and the produced body wrench to
+    ``out_wrench[ow0:ow0+6]`` (offsets rather than slices: a slice costs a reference
+    count)."""
     if has_commands:
         for i in range(8):
             out_commands[o0 + i] = commands[c0 + i]
@@ -401,7 +404,7 @@ def _realize(t, t0, wrench, w0, commands, c0, has_commands, held, h0, dt, gain, 
     step = t[t0 + T_MAX_TILT_RATE] * dt
     radius = t[t0 + T_RADIUS]
     for i in range(6):
-        out_wrench[i] = 0.0
+        out_wrench[ow0 + i] = 0.0
     for i in range(4):
         f = min(max(out_commands[o0 + i], -fmax), fmax)
         a = min(max(out_commands[o0 + 4 + i], -amax), amax)
@@ -412,13 +415,13 @@ def _realize(t, t0, wrench, w0, commands, c0, has_commands, held, h0, dt, gain, 
         f *= gain[g0 + i]
         h, v = f * math.cos(a), f * math.sin(a)
         sb, cb = t[t0 + T_SIN + i], t[t0 + T_COS + i]
-        out_wrench[0] -= h * sb
-        out_wrench[1] += h * cb
-        out_wrench[5] += radius * h
-        out_wrench[2] += v
-        out_wrench[3] += radius * v * sb
-        out_wrench[4] -= radius * v * cb
-    out_wrench[2] -= t[t0 + T_BUOYANCY]
+        out_wrench[ow0 + 0] -= h * sb
+        out_wrench[ow0 + 1] += h * cb
+        out_wrench[ow0 + 5] += radius * h
+        out_wrench[ow0 + 2] += v
+        out_wrench[ow0 + 3] += radius * v * sb
+        out_wrench[ow0 + 4] -= radius * v * cb
+    out_wrench[ow0 + 2] -= t[t0 + T_BUOYANCY]
 
 
 @njit(**_KW)
@@ -427,13 +430,15 @@ def realize(t, wrench, commands, has_commands, held, dt, gain, out_commands, out
     code inside :func:`plant_advance`); ``held`` (8) goes in as the previous held commands
     and comes out as the new ones. Shapes are the caller's to check."""
     _realize(t, 0, wrench, 0, commands, 0, has_commands, held, 0, dt, gain, 0,
-             out_commands, 0, out_wrench)
+             out_commands, 0, out_wrench, 0)
 
 
 @njit(**_KW)
-def _step(k, p, d, state, tau, commands, has_commands):
-    """One semi-implicit Euler step of the plant (models.plant.reference_step) on the
-    ``Gamma``, ``M_u``, ``D_u`` in ``d``; state, held and applied efforts in ``state``.
+def _step(k, p, d, state, tau, t0, commands, has_commands):
+    """One semi-implicit Euler step of the plant (models.plant.reference_step) under
+    ``tau[t0:t0 + 12]`` on the ``Gamma``, ``M_u``, ``D_u`` in ``d``; state, held and
+    applied efforts in ``state``, its working arrays in the state's scratch (offsets, not
+    slices: no allocation, no reference count).
 
     Returns 0, or ``SOLVE_FALLBACK`` when ``M_u + h D_lin`` is not positive definite (the
     matrix and right-hand side are left in ``state`` for a general solve, the state is
@@ -442,27 +447,25 @@ def _step(k, p, d, state, tau, commands, has_commands):
     h = p[P_STEP]
     coulomb, per_load = p[P_FRICTION_COULOMB], p[P_FRICTION_LOAD]
     inv_stribeck = 1.0 / p[P_FRICTION_STRIBECK]
-    # Working arrays: views of the state's scratch (a closed-loop step allocates nothing).
-    delivered = state[S_SCRATCH:S_SCRATCH + 6]
-    slope = state[S_SCRATCH + 6:S_SCRATCH + 12]
-    wrench = state[S_SCRATCH + 12:S_SCRATCH + 18]
-    low = state[S_SCRATCH + 18:S_SCRATCH + 34]    # (4, 4) row-major
-    change = state[S_SCRATCH + 34:S_SCRATCH + 38]
+    delivered = S_SCRATCH        # (6,) joint torques after friction
+    slope = S_SCRATCH + 6        # (6,) their slopes
+    low = S_SCRATCH + 18         # (4, 4) row-major, the Cholesky factor
+    change = S_SCRATCH + 34      # (4,) the velocity change
     for j in range(6):
         row = D_LAMBDA + 4 * (3 + j)  # G = Lambda[3:9]: joint speeds per unit q_u'
         speed = 0.0
         for i in range(4):
             speed += d[row + i] * state[S_QD + i]
-        load = coulomb + per_load * abs(tau[6 + j])
+        load = coulomb + per_load * abs(tau[t0 + 6 + j])
         slip = math.tanh(speed * inv_stribeck)
-        delivered[j] = tau[6 + j] - load * slip
-        slope[j] = load * (1.0 - slip * slip) * inv_stribeck
-    _realize(p, T_OFFSET, tau, 0, commands, 0, has_commands, state, S_HELD, h, p, P_GAIN,
-             state, S_COMMANDS, wrench)
+        state[delivered + j] = tau[t0 + 6 + j] - load * slip
+        state[slope + j] = load * (1.0 - slip * slip) * inv_stribeck
+    # The thrusters' wrench goes straight to the applied efforts' first six.
+    _realize(p, T_OFFSET, tau, t0, commands, 0, has_commands, state, S_HELD, h, p, P_GAIN,
+             state, S_COMMANDS, state, S_APPLIED)
     for i in range(6):
-        state[S_APPLIED + i] = wrench[i]
-        state[S_APPLIED + 6 + i] = delivered[i]
-        state[S_JOINT + i] = tau[6 + i]
+        state[S_APPLIED + 6 + i] = state[delivered + i]
+        state[S_JOINT + i] = tau[t0 + 6 + i]
     # Current: the vehicle's drag acts on its velocity relative to the water.
     psi, qdV = state[S_Q + 2], state[S_QD + 3]
     c, s = math.cos(psi), math.sin(psi)
@@ -474,7 +477,6 @@ def _step(k, p, d, state, tau, commands, has_commands):
     slip = math.tanh(qdV / stribeck)
     valve = valve_coulomb * slip + viscous * qdV
     extra = (c * fx - s * fy, s * fx + c * fy, 0.0, -valve)
-    force = state[S_FORCE:S_FORCE + 4]
     for i in range(4):
         gt = 0.0
         for r in range(12):
@@ -482,49 +484,49 @@ def _step(k, p, d, state, tau, commands, has_commands):
         dq = 0.0
         for j in range(4):
             dq += d[D_D + 4 * i + j] * state[S_QD + j]
-        force[i] = (gt - dq + extra[i]) * h
-    # Slopes of the friction laws for the semi-implicit step: D_u + G^T diag(slope) G.
-    stiff = state[S_STIFF:S_STIFF + 16]  # (4, 4) row-major, kept for the fallback solve
+        state[S_FORCE + i] = (gt - dq + extra[i]) * h
+    # Slopes of the friction laws for the semi-implicit step: D_u + G^T diag(slope) G,
+    # kept in the state (row-major) for the fallback solve.
     for i in range(4):
         for j in range(4):
             lin = 0.0
             for r in range(6):
                 row = D_LAMBDA + 4 * (3 + r)
-                lin += (d[row + i] * slope[r]) * d[row + j]
-            stiff[4 * i + j] = d[D_D + 4 * i + j] + lin
+                lin += (d[row + i] * state[slope + r]) * d[row + j]
+            state[S_STIFF + 4 * i + j] = d[D_D + 4 * i + j] + lin
     sech2 = 1.0 - slip * slip
-    stiff[15] += valve_coulomb * sech2 / stribeck + viscous
+    state[S_STIFF + 15] += valve_coulomb * sech2 / stribeck + viscous
     for i in range(16):
-        stiff[i] = stiff[i] * h + d[D_M + i]
+        state[S_STIFF + i] = state[S_STIFF + i] * h + d[D_M + i]
     # Cholesky of the symmetric positive definite 4 x 4 (lower triangle), then the two
     # triangular solves.
     for i in range(16):
-        low[i] = 0.0
+        state[low + i] = 0.0
     for j in range(4):
-        pivot = stiff[5 * j]
+        pivot = state[S_STIFF + 5 * j]
         for m in range(j):
-            pivot -= low[4 * j + m] * low[4 * j + m]
+            pivot -= state[low + 4 * j + m] * state[low + 4 * j + m]
         if not pivot > 0.0:  # also NaN
             return SOLVE_FALLBACK
         root = math.sqrt(pivot)
-        low[5 * j] = root
+        state[low + 5 * j] = root
         for i in range(j + 1, 4):
-            value = stiff[4 * i + j]
+            value = state[S_STIFF + 4 * i + j]
             for m in range(j):
-                value -= low[4 * i + m] * low[4 * j + m]
-            low[4 * i + j] = value / root
+                value -= state[low + 4 * i + m] * state[low + 4 * j + m]
+            state[low + 4 * i + j] = value / root
     for i in range(4):
-        value = force[i]
+        value = state[S_FORCE + i]
         for m in range(i):
-            value -= low[4 * i + m] * change[m]
-        change[i] = value / low[5 * i]
+            value -= state[low + 4 * i + m] * state[change + m]
+        state[change + i] = value / state[low + 5 * i]
     for i in range(3, -1, -1):
-        value = change[i]
+        value = state[change + i]
         for m in range(i + 1, 4):
-            value -= low[4 * m + i] * change[m]
-        change[i] = value / low[5 * i]
+            value -= state[low + 4 * m + i] * state[change + m]
+        state[change + i] = value / state[low + 5 * i]
     for i in range(4):
-        state[S_QD + i] += change[i]
+        state[S_QD + i] += state[change + i]
         state[S_Q + i] += h * state[S_QD + i]
     return 0
 
@@ -548,7 +550,7 @@ def plant_advance(k, nominal, p, d, state, tau, commands, has_commands):
             or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE or tau.shape[0] != 12
             or (has_commands and commands.shape[0] != 8)):
         return STEP_BAD_SHAPE
-    if _step(k, p, d, state, tau, commands, has_commands) != 0:
+    if _step(k, p, d, state, tau, 0, commands, has_commands) != 0:
         return STEP_SOLVE_FALLBACK
     closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
     if closure < 0.0:
@@ -665,39 +667,38 @@ def loop_step(constants, d, state, dc, work, record, tau, commands, alloc_time, 
     k = constants[L_PLANT:L_PLANT + C_SIZE]
     nominal = constants[L_NOMINAL:L_NOMINAL + C_SIZE]
     p = constants[L_PARAMETERS:L_PARAMETERS + P_SIZE]
-    row = record[step]
+    # Indices, not slices, below: a slice (a view) costs a reference count each way.
     for i in range(4):
-        row[R_Q + i] = state[S_Q + i]
-        row[R_QD + i] = state[S_QD + i]
-        row[R_U + i] = work[W_U + i]
+        record[step, R_Q + i] = state[S_Q + i]
+        record[step, R_QD + i] = state[S_QD + i]
+        record[step, R_U + i] = work[W_U + i]
     for i in range(10):
-        row[R_Q_ALL + i] = d[D_Q_ALL + i]
-    row[R_MEASURED] = state[S_MEASURED + 3]
+        record[step, R_Q_ALL + i] = d[D_Q_ALL + i]
+    record[step, R_MEASURED] = state[S_MEASURED + 3]
     for i in range(12):
-        row[R_TAU + i] = tau[i]
-    row[R_ALLOC_TIME] = alloc_time
-    row[R_RESIDUAL] = residual
-    row[R_BOUND] = bound
+        record[step, R_TAU + i] = tau[i]
+    record[step, R_ALLOC_TIME] = alloc_time
+    record[step, R_RESIDUAL] = residual
+    record[step, R_BOUND] = bound
     for i in range(4):
         achieved = 0.0
         for r in range(12):
             achieved += work[W_A + 12 * i + r] * tau[r]
-        row[R_UNMET + i] = work[W_U + i] - achieved
-    row[R_CLOSURE] = work[W_CLOSURE]
+        record[step, R_UNMET + i] = work[W_U + i] - achieved
+    record[step, R_CLOSURE] = work[W_CLOSURE]
     work[W_STEP] = step + 1
     if step + 1 == T:
         return LOOP_LAST
-    applied = work[W_APPLIED:W_APPLIED + 12]  # tau, or a failed joint's value
-    for i in range(12):
-        applied[i] = tau[i]
+    for i in range(12):  # what the plant's step is given: tau, or a failed joint's value
+        work[W_APPLIED + i] = tau[i]
     joint = int(work[W_JOINT_FAULT])
     if joint >= 0:
-        applied[joint] = work[W_JOINT_VALUE]
-    code = _step(k, p, d, state, applied, commands, has_commands)
+        work[W_APPLIED + joint] = work[W_JOINT_VALUE]
+    code = _step(k, p, d, state, work, W_APPLIED, commands, has_commands)
     for i in range(8):
-        row[R_COMMANDS + i] = state[S_COMMANDS + i]
+        record[step, R_COMMANDS + i] = state[S_COMMANDS + i]
     for i in range(12):
-        row[R_APPLIED + i] = state[S_APPLIED + i]
+        record[step, R_APPLIED + i] = state[S_APPLIED + i]
     if code != 0:
         return LOOP_SOLVE_FALLBACK
     closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
@@ -705,17 +706,48 @@ def loop_step(constants, d, state, dc, work, record, tau, commands, alloc_time, 
         _dynamics(k, d)
         _measure(nominal, p, d, state)
     work[W_CLOSURE] = closure
-    desired = record[step + 1, R_DESIRED:R_DESIRED + 12]
-    if _check(state, desired[0:4], work[W_LIMIT_POSITION], work[W_LIMIT_ANGLE]) != 0:
+    # plant_check's test (_check) against the next row's desired q_u.
+    n = step + 1
+    for i in range(8):
+        if not math.isfinite(state[S_Q + i]):
+            return LOOP_DIVERGED
+    if max(abs(state[S_Q] - record[n, R_DESIRED]),
+           abs(state[S_Q + 1] - record[n, R_DESIRED + 1])) > work[W_LIMIT_POSITION]:
+        return LOOP_DIVERGED
+    if max(abs(state[S_Q + 2] - record[n, R_DESIRED + 2]),
+           abs(state[S_Q + 3] - record[n, R_DESIRED + 3])) > work[W_LIMIT_ANGLE]:
         return LOOP_DIVERGED
     if closure < 0.0:
         return LOOP_PLANT_REFUSED
-    closure = _demand(nominal, dc, state[S_MEASURED:S_MEASURED + 4], state[S_QD:S_QD + 4],
-                      desired[0:4], desired[4:8], desired[8:12], work[W_KP:W_KP + 4],
-                      work[W_KD:W_KD + 4], work[W_FEEDFORWARD] != 0.0, work[W_U:W_U + 4])
+    # The controller's demand (_demand) at the measure, q = state[S_MEASURED:],
+    # q' = state[S_QD:], desired q, q', q'' the next row's.
+    closure = _kinematics(nominal, dc, state[S_MEASURED], state[S_MEASURED + 1],
+                          state[S_MEASURED + 2], state[S_MEASURED + 3])
     work[W_DEMAND_CLOSURE] = closure
     if closure < 0.0:
         return LOOP_DEMAND_REFUSED
+    _dynamics(nominal, dc)
+    q, qd, des = S_MEASURED, S_QD, R_DESIRED
+    acceleration = (
+        record[n, des + 8] + work[W_KD] * (record[n, des + 4] - state[qd])
+        + work[W_KP] * (record[n, des] - state[q]),
+        record[n, des + 9] + work[W_KD + 1] * (record[n, des + 5] - state[qd + 1])
+        + work[W_KP + 1] * (record[n, des + 1] - state[q + 1]),
+        record[n, des + 10] + work[W_KD + 2] * (record[n, des + 6] - state[qd + 2])
+        + work[W_KP + 2] * (record[n, des + 2] - state[q + 2]),
+        record[n, des + 11] + work[W_KD + 3] * (record[n, des + 7] - state[qd + 3])
+        + work[W_KP + 3] * (record[n, des + 3] - state[q + 3]))
+    for i in range(4):
+        ma = 0.0
+        dq = 0.0
+        for j in range(4):
+            ma += dc[D_M + 4 * i + j] * acceleration[j]
+            dq += dc[D_D + 4 * i + j] * state[qd + j]
+        work[W_U + i] = ma + dq
+    if work[W_FEEDFORWARD] != 0.0:
+        v = state[qd + 3]
+        work[W_U + 3] += (nominal[C_VALVE_COULOMB] * math.tanh(v / nominal[C_VALVE_STRIBECK])
+                          + nominal[C_VALVE_VISCOUS] * v)
     for i in range(4):
         for r in range(12):
             work[W_A + 12 * i + r] = dc[D_GAMMA + 4 * r + i]
