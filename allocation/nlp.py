@@ -148,7 +148,7 @@ class _Tracker:
                 return None
             states[index] = side if verdict == nlp_newton.ADD else nlp_newton.INACTIVE
         tau = np.empty(problem.n)
-        residual, violation, scale, objective = nlp_newton.efforts(
+        residual, scale, violation, objective = nlp_newton.efforts(
             problem.A, problem.b, problem.lower, problem.upper, problem.actuators.cost, values,
             store, free, produced, tau, nx)
         tolerance = RESIDUAL_TOL * scale

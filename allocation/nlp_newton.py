@@ -29,13 +29,26 @@ is reported, and the caller solves the NLP from scratch.
 
 ``kkt_values`` is the layout of the evaluation the caller hands in (one CasADi call):
 ``[grad f (nx), g (ng), J (ng x nx, column-major), H (nx x nx, column-major)]``.
-Everything here is compiled (numba, ``cache=True``), no call leaves this file.
+Everything here is compiled (numba, ``cache=True``); the kernels call
+:mod:`allocation.dense`'s, and are recompiled when it changes (its docs).
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from numba import njit
+
+from . import dense
+from .dense import cholesky_in_place, measures
+
+_SOURCES = dense.fingerprint(dense)
+
+
+@njit(cache=True)
+def _built_with() -> int:
+    return _SOURCES
 
 # Side of each constraint in the active set (the int8 array ``states``: ``g``, then ``x``).
 INACTIVE, LOWER, UPPER, EQUAL = 0, -1, 1, 2
@@ -387,46 +400,20 @@ def _second_order(kkt_values, states, work, nx, ng):
                 acc += Z[c, q] * HZ[c, t]
             R[q, t] = acc
             largest = max(largest, abs(acc))
-    for q in range(n_null):  # Cholesky, in place
-        diagonal = R[q, q]
-        for t in range(q):
-            diagonal -= R[q, t] * R[q, t]
-        if not diagonal > _CURVATURE_TOL * largest:
-            return False
-        diagonal = np.sqrt(diagonal)
-        R[q, q] = diagonal
-        for a in range(q + 1, n_null):
-            acc = R[a, q]
-            for t in range(q):
-                acc -= R[a, t] * R[q, t]
-            R[a, q] = acc / diagonal
-    return True
+    return cholesky_in_place(R, n_null, _CURVATURE_TOL * largest)
 
 
 @njit(cache=True)
 def efforts(A, b, lower, upper, cost, kkt_values, store, free, produced, tau, nx):
     """``tau`` (written) from ``x`` and the produced rows of ``g`` (rows ``m..``), and
-    its measures ``(max |A tau - b|, bound violation, max(max |b|, max_p sum_i
-    |A_pi tau_i|), sum_i cost_i tau_i^2)``: what
-    :class:`~allocation.problem.AllocationProblem` would compute, in one pass."""
-    m, n = A.shape
+    its measures (:func:`allocation.dense.measures`: residual, demand scale, bound
+    violation, objective) in the same call."""
+    m = A.shape[0]
     for a in range(free.size):
         tau[free[a]] = store[a]
     for a in range(produced.size):
         tau[produced[a]] = kkt_values[nx + m + a]
-    violation, objective = 0.0, 0.0
-    for j in range(n):
-        violation = max(violation, lower[j] - tau[j], tau[j] - upper[j])
-        objective += cost[j] * tau[j] * tau[j]
-    residual, scale = 0.0, 0.0
-    for i in range(m):
-        acc, size = -b[i], 0.0
-        for j in range(n):
-            acc += A[i, j] * tau[j]
-            size += abs(A[i, j] * tau[j])
-        residual = max(residual, abs(acc))
-        scale = max(scale, size, abs(b[i]))
-    return residual, violation, scale, objective
+    return measures(A, b, cost, lower, upper, tau)
 
 
 def states_from_solution(values: np.ndarray, lam: np.ndarray, lower: np.ndarray,
@@ -468,3 +455,11 @@ def compile_kernels() -> None:
     newton_step(values, store, states, work, nx, ng)
     verify(values, store, states, work, nx, ng, 1e-10, 1e-9)
     efforts(A, b, lower, upper, cost, values, store, free, produced, np.empty(2), nx)
+
+
+def ensure_fresh() -> bool:
+    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+
+
+ensure_fresh()

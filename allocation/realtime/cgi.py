@@ -27,43 +27,26 @@ free). Not exact: no optimality is claimed even when the demand is met.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from numba import njit
 
+from .. import dense
 from .. import wpi as _wpi  # wpi imports this module: its functions are read at call time
 from ..base import Allocator, AllocatorTags, Outcome, norms
+from ..dense import cholesky_in_place, cholesky_solve, measures
 from ..problem import ActuatorSet, AllocationProblem
 from ..result import Status
 from ..settings import RESIDUAL_TOL
 
+# The kernels here call allocation.dense's: recompiled when it changes (dense's docs).
+_SOURCES = dense.fingerprint(dense)
 
-@njit(cache=True, error_model="numpy")
-def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
-             upper: np.ndarray, tau: np.ndarray) -> tuple[float, float, float, float]:
-    """``(residual, demand scale, bound violation, objective)`` of ``tau`` in one pass:
-    ``max |A tau - b|`` (NaN if ``tau`` is not finite), ``max(max |b|, max_p sum_i
-    |A_pi tau_i|)`` (:meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s
-    scale), the largest excess over the bounds (0 inside) and ``sum cost_i tau_i^2``."""
-    m, n = A.shape
-    residual = 0.0
-    scale = 0.0
-    for k in range(m):
-        produced = 0.0
-        magnitude = 0.0
-        for i in range(n):
-            term = A[k, i] * tau[i]
-            produced += term
-            magnitude += abs(term)
-        miss = abs(produced - b[k])
-        if not miss <= residual:  # NaN propagates
-            residual = miss
-        scale = max(scale, abs(b[k]), magnitude)
-    violation = 0.0
-    objective = 0.0
-    for i in range(n):
-        violation = max(violation, lower[i] - tau[i], tau[i] - upper[i])
-        objective += cost[i] * tau[i] * tau[i]
-    return residual, scale, violation, objective
+
+@njit(cache=True)
+def _built_with() -> int:
+    return _SOURCES
 
 
 def bounded_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> Outcome:
@@ -97,30 +80,10 @@ def closed_form(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
                 if inverse[i] > 0.0:
                     s += A[k, i] * inverse[i] * A[j, i]
             G[k, j] = s
-    for j in range(m):
-        s = G[j, j]
-        for p in range(j):
-            s -= G[j, p] * G[j, p]
-        if not s > 0.0:
-            return x, False
-        d = np.sqrt(s)
-        G[j, j] = d
-        for k in range(j + 1, m):
-            t = G[k, j]
-            for p in range(j):
-                t -= G[k, p] * G[j, p]
-            G[k, j] = t / d
+    if not cholesky_in_place(G, m, 0.0):
+        return x, False
     y = np.empty(m)
-    for k in range(m):
-        s = r[k]
-        for p in range(k):
-            s -= G[k, p] * y[p]
-        y[k] = s / G[k, k]
-    for k in range(m - 1, -1, -1):
-        s = y[k]
-        for p in range(k + 1, m):
-            s -= G[p, k] * y[p]
-        y[k] = s / G[k, k]
+    cholesky_solve(G, r, y, m)
     for i in range(n):
         if inverse[i] > 0.0:
             s = 0.0
@@ -269,3 +232,11 @@ class CascadedGeneralizedInverse(Allocator):
         tau, rounds = redistribute(problem, weights)
         return bounded_outcome(problem, tau,
                                  {"solver": self.name, "weights": weights, "rounds": rounds})
+
+
+def ensure_fresh() -> bool:
+    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+
+
+ensure_fresh()

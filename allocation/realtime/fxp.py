@@ -32,14 +32,25 @@ SUBOPTIMAL when the result meets the demand to the package's tolerance; never OP
 from __future__ import annotations
 
 import numbers
+import sys
 
 import numpy as np
 from numba import njit
 
+from .. import dense
 from ..base import Allocator, AllocatorTags, Outcome
+from ..dense import clipped_start
 from ..problem import AllocationProblem
 from .cgi import bounded_outcome
 from .wls import _ones, check_count
+
+# The kernels here call allocation.dense's: recompiled when it changes (dense's docs).
+_SOURCES = dense.fingerprint(dense)
+
+
+@njit(cache=True)
+def _built_with() -> int:
+    return _SOURCES
 
 #: QCAT 1.2 ``fxp_alloc.m``: ``gamma = 1e3``, i.e. ``eps = 1 / (1 + gamma)``, and
 #: ``imax = 100`` iterations.
@@ -89,13 +100,7 @@ def fixed_point(A: np.ndarray, b: np.ndarray, q: np.ndarray, w: np.ndarray, eps:
         H[i, i] -= 1.0
     x = np.empty(n)
     for i in range(n):
-        if start.size:
-            value = start[i]
-        elif np.isfinite(lower[i]) and np.isfinite(upper[i]):
-            value = 0.5 * (lower[i] + upper[i])
-        else:
-            value = 0.0
-        x[i] = min(max(value, lower[i]), upper[i])
+        x[i] = clipped_start(start, lower, upper, i)
     y = np.empty(n)
     for _ in range(iterations):
         for i in range(n):
@@ -156,3 +161,11 @@ class FixedPoint(Allocator):
 
 
 _NO_START = np.empty(0)
+
+
+def ensure_fresh() -> bool:
+    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+
+
+ensure_fresh()

@@ -50,14 +50,25 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 
 import numpy as np
 from numba import njit
 from scipy.linalg import lapack
 
+from .. import dense
 from ..base import Allocator, AllocatorTags, Outcome
+from ..dense import cholesky_in_place, cholesky_solve, clipped_start
 from ..problem import AllocationProblem
 from .cgi import bounded_outcome
+
+# The kernels here call allocation.dense's: recompiled when it changes (dense's docs).
+_SOURCES = dense.fingerprint(dense)
+
+
+@njit(cache=True)
+def _built_with() -> int:
+    return _SOURCES
 
 #: QCAT 1.2 ``wls_alloc.m``'s defaults: ``gamma = 1e6``, ``imax = 100``.
 DEFAULT_GAMMA = 1e6
@@ -251,13 +262,7 @@ def wls_kernel(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
         elif W[i] > 0:
             tau[i] = upper[i]
         else:
-            if start.size:
-                value = start[i]
-            elif np.isfinite(lower[i]) and np.isfinite(upper[i]):
-                value = 0.5 * (lower[i] + upper[i])
-            else:
-                value = 0.0
-            tau[i] = min(max(value, lower[i]), upper[i])
+            tau[i] = clipped_start(start, lower, upper, i)
     regularisation = np.empty(m)
     for k in range(m):
         regularisation[k] = 1.0 / (gamma * q[k])
@@ -284,30 +289,9 @@ def wls_kernel(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma
                         s += A[k, i] * A[j, i] / w[i]
                 G[k, j] = s
             G[k, k] += regularisation[k]
-        # Cholesky, lower triangle in place; then L z = r and L^T y = z.
-        for j in range(m):
-            s = G[j, j]
-            for p in range(j):
-                s -= G[j, p] * G[j, p]
-            if not s > 0.0:
-                return tau, W, iteration, ILL_CONDITIONED
-            d = np.sqrt(s)
-            G[j, j] = d
-            for k in range(j + 1, m):
-                t = G[k, j]
-                for p in range(j):
-                    t -= G[k, p] * G[j, p]
-                G[k, j] = t / d
-        for k in range(m):
-            s = r[k]
-            for p in range(k):
-                s -= G[k, p] * y[p]
-            y[k] = s / G[k, k]
-        for k in range(m - 1, -1, -1):
-            s = y[k]
-            for p in range(k + 1, m):
-                s -= G[p, k] * y[p]
-            y[k] = s / G[k, k]
+        if not cholesky_in_place(G, m, 0.0):
+            return tau, W, iteration, ILL_CONDITIONED
+        cholesky_solve(G, r, y, m)
         for i in range(n):
             if W[i] == 0:
                 s = 0.0
@@ -478,3 +462,11 @@ def _ones(m: int) -> np.ndarray:
     if ones is None:
         ones = _ONES[m] = np.ones(m)
     return ones
+
+
+def ensure_fresh() -> bool:
+    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+
+
+ensure_fresh()

@@ -1,0 +1,128 @@
+"""Compiled helpers shared by the kernels of other files (numba): Cholesky's method, a
+result's measures, the start point of the iterative methods; and the freshness check
+those files need for them.
+
+numba's disk cache keys a compiled function on its own file: a kernel that calls
+:func:`cholesky_in_place` keeps the code it was compiled with after this file changes.
+A file whose kernels call these writes, once::
+
+    _SOURCES = dense.fingerprint(dense)
+
+    @njit(cache=True)
+    def _built_with() -> int:
+        return _SOURCES
+
+    def ensure_fresh() -> bool:
+        return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+
+and calls ``ensure_fresh()`` before its kernels' first use (when it is imported):
+a cached ``_built_with`` returns the fingerprint of the sources it was compiled
+against, and on a mismatch every kernel of that file is recompiled (caches rewritten).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+from numba import njit
+from numba.core.dispatcher import Dispatcher
+
+
+@njit(cache=True, error_model="numpy")
+def cholesky_in_place(G: np.ndarray, m: int, floor: float) -> bool:
+    """Cholesky's method on the lower triangle of ``G[:m, :m]``, in place: afterwards
+    ``L = tril(G[:m, :m])`` with ``L L^T`` the matrix given (its upper triangle is not
+    read). False, ``G`` part-way, as soon as a pivot is not above ``floor`` (0: positive
+    definite; NaN fails)."""
+    for j in range(m):
+        s = G[j, j]
+        for p in range(j):
+            s -= G[j, p] * G[j, p]
+        if not s > floor:
+            return False
+        d = np.sqrt(s)
+        G[j, j] = d
+        for k in range(j + 1, m):
+            t = G[k, j]
+            for p in range(j):
+                t -= G[k, p] * G[j, p]
+            G[k, j] = t / d
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def cholesky_solve(L: np.ndarray, r: np.ndarray, y: np.ndarray, m: int) -> None:
+    """``y[:m]`` = the solution of ``L L^T y = r`` (``L`` from :func:`cholesky_in_place`):
+    ``L z = r`` forwards, then ``L^T y = z`` backwards, in ``y``."""
+    for k in range(m):
+        s = r[k]
+        for p in range(k):
+            s -= L[k, p] * y[p]
+        y[k] = s / L[k, k]
+    for k in range(m - 1, -1, -1):
+        s = y[k]
+        for p in range(k + 1, m):
+            s -= L[p, k] * y[p]
+        y[k] = s / L[k, k]
+
+
+@njit(cache=True, error_model="numpy")
+def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray, tau: np.ndarray) -> tuple[float, float, float, float]:
+    """``(residual, demand scale, bound violation, objective)`` of ``tau`` in one pass:
+    ``max |A tau - b|`` (NaN if ``tau`` is not finite), ``max(max |b|, max_p sum_i
+    |A_pi tau_i|)`` (:meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s
+    scale), the largest excess over the bounds (0 inside) and ``sum cost_i tau_i^2``."""
+    m, n = A.shape
+    residual = 0.0
+    scale = 0.0
+    for k in range(m):
+        produced = 0.0
+        magnitude = 0.0
+        for i in range(n):
+            term = A[k, i] * tau[i]
+            produced += term
+            magnitude += abs(term)
+        miss = abs(produced - b[k])
+        if not miss <= residual:  # NaN propagates
+            residual = miss
+        scale = max(scale, abs(b[k]), magnitude)
+    violation = 0.0
+    objective = 0.0
+    for i in range(n):
+        violation = max(violation, lower[i] - tau[i], tau[i] - upper[i])
+        objective += cost[i] * tau[i] * tau[i]
+    return residual, scale, violation, objective
+
+
+@njit(cache=True, error_model="numpy")
+def clipped_start(start: np.ndarray, lower: np.ndarray, upper: np.ndarray, i: int) -> float:
+    """Where an iterative method starts actuator ``i``: ``start[i]`` (when ``start`` is
+    not empty), else the middle of its bounds (0 where one is infinite), clipped to them."""
+    if start.size:
+        value = start[i]
+    elif np.isfinite(lower[i]) and np.isfinite(upper[i]):
+        value = 0.5 * (lower[i] + upper[i])
+    else:
+        value = 0.0
+    return min(max(value, lower[i]), upper[i])
+
+
+def fingerprint(*modules: ModuleType) -> int:
+    """A number that changes when the source of any of ``modules`` does."""
+    digest = hashlib.sha256(b"".join(Path(module.__file__).read_bytes() for module in modules))
+    return int(digest.hexdigest()[:15], 16)
+
+
+def refresh(built_with: Dispatcher, expected: int, module: ModuleType) -> bool:
+    """Recompile every kernel defined in ``module`` if ``built_with()`` (its cached
+    fingerprint) is not ``expected``; True if it did."""
+    if built_with() == expected:
+        return False
+    for value in list(vars(module).values()):
+        if isinstance(value, Dispatcher) and value.py_func.__module__ == module.__name__:
+            value.recompile()
+    return True
