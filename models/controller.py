@@ -79,6 +79,9 @@ class Controller:
         # step makes its problem from it with the step's A and b only.
         self.actuators = ActuatorSet(cost, lower, upper, ACTUATOR_NAMES)
         self._previous_tau: np.ndarray | None = None
+        # A problem with the box bounds, whence each step's: problem.updated checks only
+        # the step's A, b (and bounds), cheaper than a new problem (step()).
+        self._box_problem = None
         # Per-step bounds: a fault the controller was told of (fail()), and slew limits
         # (control.rate_limit, off by default: then every step uses the box alone).
         self._fault_lower: np.ndarray | None = None
@@ -188,11 +191,14 @@ class Controller:
             Whether this step called ``allocate`` (a search) rather than ``reallocate``.
         """
         u = self.demand(q, qd, q_d, qd_d, qdd_d, time)
+        A = self.data.Gamma.T
+        if self._box_problem is None:  # validated once; each step's is this one updated
+            self._box_problem = self.actuators.problem(A, u)
         if self._fault_lower is None and self.rate is None:
-            problem = self.actuators.problem(self.data.Gamma.T, u)
+            problem = self._box_problem.updated(A, u)
         else:
             lower, upper = self.bounds()
-            problem = self.actuators.problem(self.data.Gamma.T, u, lower=lower, upper=upper)
+            problem = self._box_problem.updated(A, u, lower, upper)
         searched = k % self.search_every == 0
         call = self.allocator.allocate if searched else self.allocator.reallocate
         allocation = call(problem, self._previous_tau)
