@@ -14,12 +14,21 @@ Data layout (pinocchio style, constants apart from per-step buffers):
 * per-step buffers: one flat float64 array per :class:`~models.model.UvmsData` (``D_*``
   offsets: ``q_all``, ``Gamma``, ``Lambda``, ``K``, ``M_u``, ``D_u``), whose views are the
   data's public attributes; the plant's state in another (``S_*`` offsets), its
-  parameters in a third (``P_*``, thrusters ``T_*``).
+  parameters in a third (``P_*``, thrusters ``T_*``);
+* the closed loop (:func:`loop_step`, what :func:`models.simulate` calls once a control
+  step, after the allocation): a run's record (``R_*``, one row a step, the series of
+  the result), a work array (``W_*``: the next problem's ``A`` and ``b``, settings) and
+  the loop's constants (``L_*``: both models' and the plant's parameters).
+
+Scratch space lives in the buffers (``D_SCALED``, ``S_SCRATCH``, ``W_APPLIED``) and
+kernels index by offset rather than slice: a step allocates nothing and counts no
+references (each view costs an atomic reference count both ways).
 
 Kernels never raise: a configuration the kinematics refuses returns a negative code
 (``WORKSPACE``, ``SINGULAR``, ``NON_FINITE``, ``BAD_SHAPE``; the plant's step also
-``STEP_BAD_SHAPE``, ``STEP_SOLVE_FALLBACK``) and the Python caller raises the error the
-reference raises, with its message (the reference is run to write it).
+``STEP_BAD_SHAPE``, ``STEP_SOLVE_FALLBACK``; the loop's step ``LOOP_*``) and the Python
+caller raises the error the reference raises, with its message (the reference is run to
+write it).
 
 Signatures are explicit (:data:`SIGNATURES`): :func:`load` compiles every kernel (or
 loads it from numba's disk cache, ``cache=True``) when the first model is made, never in

@@ -34,6 +34,11 @@ from .trajectory import DesiredTrajectory, desired_trajectory
 class SimulationResult:
     """Time series of one run (``T`` samples, one per control step, both ends included).
 
+    ``q_u``, ``q_u_desired``, ``qd_u``, ``q_all``, ``u``, ``tau``, ``tau_applied``,
+    ``thruster_commands``, ``alloc_time``, ``residual``, ``bound_violation``,
+    ``constraint_violation`` and ``unmet`` are views of one array, the run's record,
+    which the compiled step fills (disjoint columns; copy one to keep it alone).
+
     Attributes
     ----------
     allocator : str
@@ -99,7 +104,8 @@ class SimulationResult:
     status_counts: dict[str, int]
     summary: dict[str, Any] = field(default_factory=dict)
     unmet: np.ndarray | None = None
-    """``b - A tau`` (T, 4) of each allocation: the demand the allocation left unmet."""
+    """``b - A tau`` (T, 4) of each allocation: the demand the allocation left unmet
+    (:attr:`allocation.Allocation.unmet`, summed in the compiled step: equal to round-off)."""
 
     actuator_names = ACTUATOR_NAMES
     command_names = COMMAND_NAMES
