@@ -863,6 +863,19 @@ SIGNATURES = {
 _loaded = False
 
 
+def entry_point(kernel):
+    """The compiled function behind ``kernel`` for its signature (:data:`SIGNATURES`),
+    loaded: callable without numba's dispatch, which resolves every argument's type on
+    every call (about 0.4 us of :func:`loop_step`'s eleven). The caller must pass
+    exactly the signature's types (float64 arrays of those dimensions: nothing checks
+    them); ``kernel`` itself if this numba does not expose the entry point."""
+    load()
+    try:
+        return kernel.overloads[SIGNATURES[kernel].args].entry_point
+    except (AttributeError, KeyError):  # another numba: the checked way
+        return kernel
+
+
 def load() -> None:
     """Compile every kernel for its one signature (or load it from numba's disk cache),
     then forbid further compilation. Idempotent; :class:`models.model.UvmsModel` calls it

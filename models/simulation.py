@@ -194,6 +194,7 @@ def _check_duration(params: Params, duration: float) -> None:
                      f"of ramps): give duration >= {motion:.3f}{hint}")
 
 
+_FLOAT64 = np.dtype(np.float64)  # native float64 (an identity test)
 _TRAJECTORIES: dict[tuple, DesiredTrajectory] = {}
 _TRAJECTORIES_KEPT = 4
 
@@ -340,7 +341,10 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     updated = controller.actuators.problem(A_next, u_next).updated
     bounded = controller.rate is not None
     allocate, reallocate, every = alloc.allocate, alloc.reallocate, controller.search_every
-    loop_step, loop_constants = k_.loop_step, constants()
+    # The compiled step without numba's per-call type dispatch: every argument below is
+    # a float64 array of the signature's dimensions (an allocator's tau is converted to
+    # one first), or a number.
+    loop_step, loop_constants = k_.entry_point(k_.loop_step), constants()
     plant_data, state, demand_data = plant.data.buffer, plant.state, controller.data.buffer
     no_commands = np.zeros(0)
     weights_rec: np.ndarray | None = None
@@ -399,15 +403,11 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             if commands.shape != (8,):
                 _finish_step(k_.LOOP_BAD_SHAPE, k, plant, prepare, tau, commands, time,
                              desired, limit_position, limit_angle, work)
-        try:
-            code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
-                             commands, allocation.solve_time, allocation.residual,
-                             allocation.bound_violation)
-        except TypeError:  # not float64 arrays (an allocator's own types): convert once
-            tau = np.asarray(tau, dtype=float).ravel()
-            code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
-                             commands, float(allocation.solve_time), float(allocation.residual),
-                             float(allocation.bound_violation))
+        if type(tau) is not np.ndarray or tau.dtype is not _FLOAT64 or tau.ndim != 1:
+            tau = np.asarray(tau, dtype=float).ravel()  # an allocator's own types: convert
+        code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
+                         commands, allocation.solve_time, allocation.residual,
+                         allocation.bound_violation)
         if code != 0.0:
             if code == k_.LOOP_LAST:
                 record[k, k_.R_COMMANDS:k_.R_COMMANDS + 8] = (
