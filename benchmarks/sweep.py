@@ -12,12 +12,15 @@ What keeps ``N`` workers busy (issue 10: a speed-up of at least 0.8 N):
 * **finer tasks**: a task may return a :class:`Split`, parts that run as tasks of their
   own and whose results its ``join`` combines (in this process) into the task's result;
   parts join the queue as soon as their task is done;
-* **no cold workers**: a ``warm`` function runs once in every worker before its first
-  task (loading compiled kernels, making the sweep's allocators), outside the tasks'
-  own times; the forkserver parent imports and loads what every sweep needs
-  (:data:`_PRELOAD`), so that forked workers inherit it;
+* **no cold workers**: a ``warm`` function (loading compiled kernels, making the
+  sweep's allocators) runs once in this process, outside the tasks' own times, and the
+  worker processes are forked from it afterwards (a fork costs milliseconds; a
+  forkserver worker started cold took about 2 s on the 2-core machine). When this
+  process runs other threads (that a fork would copy in an undefined state), workers
+  come from the forkserver instead, whose parent imported :data:`_PRELOAD` once, and
+  each runs ``warm`` before its first task;
 * **this process works too**: ``--workers N`` runs ``N - 1`` worker processes and one
-  thread of this process, which starts its tasks while the worker processes start up.
+  thread of this process.
 
 :func:`run_sweep` returns the results and every call's own wall and CPU time and worker
 (:class:`Unit`), from which the benchmarks print the speed-up and where the rest went.
@@ -124,8 +127,8 @@ class Sweep:
     call, in completion order), ``start_s`` / ``end_s`` (``perf_counter`` when the sweep
     began, connection and pool start-up included, and when its last result arrived),
     ``workers`` (processes and threads that ran tasks: ``N``; on a Dask cluster its
-    threads), ``scheduler``, ``warm_s`` (wall time of the warm-up where this process
-    waited for it: on a Dask cluster and with one worker; None else)."""
+    threads), ``scheduler``, ``warm_s`` (wall time of the warm-up this process waited
+    for: its own, or the Dask workers'; None without ``warm``)."""
 
     results: list[Any]
     units: list[Unit] = field(default_factory=list)
@@ -178,8 +181,9 @@ def run_sweep(function: Callable[[Any], Any], tasks: Sequence[Any], *,
         An estimate of a task's run time (any unit): tasks start longest first. Only
         the order changes, never a result.
     warm : (function, argument), optional
-        ``function(argument)`` is run once by every worker before its first task (and
-        by this process with one worker), outside the tasks' own times; an exception
+        ``function(argument)`` is run once by this process before the sweep's workers
+        are forked from it (or by every worker that does not inherit it: forkserver and
+        Dask workers), outside the tasks' own times but within the sweep's; an exception
         there is ignored (the task that needs what failed reports it).
     splits : bool
         Tasks may return a :class:`Split`: use all ``workers`` even for fewer tasks.

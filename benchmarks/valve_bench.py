@@ -408,10 +408,12 @@ def pool_figures(results: Sequence[dict[str, Any]], sweep_wall: float, workers: 
 
 def idle_split(sweep: Sweep) -> dict[str, float | None]:
     """Where the workers' idle time of a sweep went, per worker (means, s): before its
-    first call (``startup_s``), after its last (``tail_s``), between (``gaps_s``). None
-    when the units' clocks are not this machine's (a remote Dask cluster) or a worker
-    ran nothing (counted as idle throughout in ``startup_s``)."""
-    none = {"startup_s": None, "tail_s": None, "gaps_s": None}
+    first call (``startup_s``), after its last (``tail_s``), between (``gaps_s``); a
+    worker that ran nothing counts as idle throughout in ``startup_s``. ``by_worker``:
+    each worker's calls, first start and last end (s into the sweep), time in calls and
+    their CPU time. All None when the units' clocks are not this machine's (a remote
+    Dask cluster)."""
+    none = {"startup_s": None, "tail_s": None, "gaps_s": None, "by_worker": None}
     n = sweep.workers
     units = sweep.units
     if not n or not units or any(unit.start_s < sweep.start_s or unit.end_s > sweep.end_s
@@ -423,14 +425,20 @@ def idle_split(sweep: Sweep) -> dict[str, float | None]:
     if len(by_worker) > n:
         return none
     startup = tail = gaps = 0.0
-    for worker_units in by_worker.values():
+    per_worker = {}
+    for worker, worker_units in by_worker.items():
         first = min(unit.start_s for unit in worker_units)
         last = max(unit.end_s for unit in worker_units)
+        busy = sum(unit.wall_s for unit in worker_units)
         startup += first - sweep.start_s
         tail += sweep.end_s - last
-        gaps += (last - first) - sum(unit.wall_s for unit in worker_units)
+        gaps += (last - first) - busy
+        per_worker[worker] = {"calls": len(worker_units), "first_s": first - sweep.start_s,
+                              "last_s": last - sweep.start_s, "busy_s": busy,
+                              "cpu_s": sum(unit.cpu_s for unit in worker_units)}
     startup += (n - len(by_worker)) * sweep.wall_s  # workers that ran nothing
-    return {"startup_s": startup / n, "tail_s": tail / n, "gaps_s": gaps / n}
+    return {"startup_s": startup / n, "tail_s": tail / n, "gaps_s": gaps / n,
+            "by_worker": per_worker}
 
 
 def load_average() -> float | None:
