@@ -20,7 +20,7 @@ Data layout (pinocchio style, constants apart from per-step buffers):
   the result), a work array (``W_*``: the next problem's ``A`` and ``b``, settings) and
   the loop's constants (``L_*``: both models' and the plant's parameters).
 
-Scratch space lives in the buffers (``D_SCALED``, ``S_SCRATCH``, ``W_APPLIED``) and
+Scratch space lives in the buffers (``S_SCRATCH``, ``W_APPLIED``) and
 kernels index by offset rather than slice: a step allocates nothing and counts no
 references (each view costs an atomic reference count both ways).
 
@@ -68,8 +68,7 @@ D_LAMBDA = 58   # (10, 4)
 D_K = 98        # (22, 4)
 D_M = 186       # (4, 4)
 D_D = 202       # (4, 4)
-D_SCALED = 218  # (2, 22, 4) scratch of dynamics: K scaled by sqrt(mass), by sqrt(drag)
-D_SIZE = 394
+D_SIZE = 218
 
 # -- layout of the plant's state buffer ---------------------------------------------------
 S_Q = 0           # (4,) q_u
@@ -247,23 +246,18 @@ def _kinematics(k, d, x, y, psi, qV):
 
 @njit(**_KW)
 def _dynamics(k, d):
-    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components, as
-    sums of ``(K_ri sqrt(m_r)) (K_rj sqrt(m_r))`` (the scaled rows computed once)."""
-    for row in range(22):
-        ms = k[C_MASS_SQRT + row]
-        ds = k[C_DRAG_SQRT + row]
-        for i in range(4):
-            ki = d[D_K + 4 * row + i]
-            d[D_SCALED + 4 * row + i] = ki * ms
-            d[D_SCALED + 88 + 4 * row + i] = ki * ds
+    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components."""
     for i in range(4):
         for j in range(i, 4):
             m = 0.0
             b = 0.0
             for row in range(22):
-                r = D_SCALED + 4 * row
-                m += d[r + i] * d[r + j]
-                b += d[r + 88 + i] * d[r + 88 + j]
+                ki = d[D_K + 4 * row + i]
+                kj = d[D_K + 4 * row + j]
+                ms = k[C_MASS_SQRT + row]
+                ds = k[C_DRAG_SQRT + row]
+                m += (ki * ms) * (kj * ms)
+                b += (ki * ds) * (kj * ds)
             d[D_M + 4 * i + j] = m
             d[D_M + 4 * j + i] = m
             d[D_D + 4 * i + j] = b
