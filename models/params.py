@@ -29,6 +29,8 @@ from typing import Any
 
 from .errors import ParameterError
 
+_WITH_OVERRIDES = " with overrides"
+
 
 @cache
 def _default_text() -> str:
@@ -192,7 +194,10 @@ class Params(Mapping[str, Any]):
             for section in sections:
                 node = node[section]
             node[leaf] = list(value) if isinstance(value, tuple) else value
-        return Params(tree, f"{self._source} with overrides")
+        # Overrides of overrides: the source is still "<file> with overrides", once.
+        source = self._source if self._source.endswith(_WITH_OVERRIDES) \
+            else self._source + _WITH_OVERRIDES
+        return Params(tree, source)
 
     def __repr__(self) -> str:
         return f"Params(source={self._source!r}, {len(self)} keys)"

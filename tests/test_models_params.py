@@ -67,3 +67,12 @@ def test_overrides_are_validated_and_do_not_touch_the_defaults():
         load_params(overrides={"plant.nope": 1})
     with pytest.raises(ParameterError, match="unknown key"):
         load_params()["no.such.key"]
+
+
+def test_overrides_of_overrides_name_their_source_once():
+    from models import load_params
+
+    once = load_params().with_overrides({"plant.current.enabled": False})
+    twice = once.with_overrides({"plant.current.enabled": True})
+    assert repr(twice).count("with overrides") == 1
+    assert twice["plant.current.enabled"] is True
