@@ -155,3 +155,40 @@ def test_pool_figures_from_the_sweep_units():
     dask = Sweep(results=[], units=units, start_s=0.0, end_s=10.0, workers=4,
                  scheduler="tcp://x:1")
     assert pool_figures([{}] * 3, 10.0, None, "tcp://x:1", None, dask)["workers"] == 4
+
+
+def test_snapshot_parts_change_no_result():
+    """Every allocator makes the same calls whatever part it is in: the grouped parts
+    give what one part with every allocator gives (timings aside)."""
+    from benchmarks import snapshots_bench as sb
+
+    names = ["qp", "taguchi", "fixed", "wls", "cgi"]
+    task = sb.snapshot_tasks(names, ["rusty"], [0], count=5, repeat=2, duration=None,
+                             params=None, overrides=[("trajectory.speed_deg_per_s", 90.0)])[0]
+    split = sb.record_task(task)
+    assert len(split.parts) > 1 and split.costs is not None
+    grouped = split.join([function(part) for function, part in split.parts])
+    whole = split.parts[0][1]
+    one = sb.evaluate_part(sb.SnapshotPart(whole.problems, tuple(names), False, whole.repeat))
+
+    def untimed(entry):
+        return {key: value for key, value in entry.items() if key != "time_s"}
+
+    assert list(grouped["allocators"]) == names
+    for name in names:
+        assert untimed(grouped["allocators"][name]) == untimed(one["allocators"][name])
+        assert len(grouped["allocators"][name]["time_s"]) == 5 * 2
+    assert grouped["reference"] is None and grouped["times"] == sb.snapshot_task(task)["times"]
+
+
+def test_snapshot_reference_runs_in_one_part_when_no_allocator_is_exact():
+    from benchmarks import snapshots_bench as sb
+
+    task = sb.snapshot_tasks(["fixed", "wls"], ["paper"], [1], count=4, repeat=1,
+                             duration=None, params=None,
+                             overrides=[("trajectory.speed_deg_per_s", 90.0)])[0]
+    split = sb.record_task(task)
+    assert sum(part.reference for _, part in split.parts) == 1
+    result = split.join([function(part) for function, part in split.parts])
+    assert len(result["reference"]["objective"]) == len(result["times"]) == 4
+    assert list(result["allocators"]) == ["fixed", "wls"]
