@@ -451,9 +451,11 @@ def load_average() -> float | None:
 
 def print_pool(pool: dict[str, Any], what: str) -> None:
     """One line: the sweep's wall time, its tasks' own CPU time, the speed-up per worker."""
+    processes = (pool["workers"] or 1) - 1
     where = (f"the Dask cluster at {pool['scheduler']}" if pool["scheduler"] is not None
-             else "this process" if pool["workers"] == 1
-             else f"{pool['workers']} worker processes")
+             else "this process" if not processes
+             else f"{pool['workers']} workers (this process and {processes} worker "
+                  f"process{'es' if processes > 1 else ''})")
     load = ("" if pool["load_before"] is None else
             f"; load average {pool['load_before']:.2f} on {pool['cpus']} CPUs before")
     line = (f"\nsweep: {pool['tasks']} {what} on {where}: {pool['sweep_wall_s']:.2f} s wall; the "
