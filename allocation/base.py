@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from .problem import AllocationProblem
+from .problem import AllocationProblem, all_finite
 from .result import Allocation, Status, make_allocation
 from .settings import BOUND_TOL
 
@@ -236,7 +236,15 @@ def _check_call(problem, warm_start) -> None:
         shape = np.shape(warm_start)
         if shape != (problem.n,):
             raise ValueError(f"warm_start must have shape ({problem.n},), got {shape}")
-        if not np.all(np.isfinite(warm_start)):
+        if type(warm_start) is np.ndarray and warm_start.dtype == np.float64:
+            finite = all_finite(warm_start)  # a controller's previous tau: one dot
+        else:
+            try:
+                values = np.asarray(warm_start, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"warm_start must be a numeric array: {exc}") from None
+            finite = bool(np.isfinite(values).all())
+        if not finite:
             raise ValueError("warm_start must be finite (found NaN or inf)")
 
 

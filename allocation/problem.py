@@ -466,19 +466,32 @@ def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
     return policy, weights
 
 
+def all_finite(array: np.ndarray) -> bool:
+    """Whether a float array has no NaN or inf, by one BLAS dot (cheaper than a
+    reduction) with ``2^-1000`` in every entry: finite entries of any size give a
+    finite sum (each term at most ``2^24``: no overflow, no warning), a NaN or an inf
+    does not (an inf stays inf; only ``inf`` beside ``-inf`` makes a NaN with numpy's
+    'invalid' warning)."""
+    return math.isfinite(_scaled_sum(array))
+
+
+def _scaled_sum(array: np.ndarray) -> float:
+    flat = array.ravel()
+    scales = _TINY.get(flat.size)
+    if scales is None:
+        scales = _TINY.setdefault(flat.size, np.full(flat.size, 2.0 ** -1000))
+    return flat.dot(scales)
+
+
+_TINY: dict[int, np.ndarray] = {}
+
+
 def _check_finite(A: np.ndarray | None, b: np.ndarray | None) -> None:
-    # NaN and inf propagate into a sum of squares (one BLAS dot each, cheaper than a
-    # reduction); finite entries whose squares overflow only cost the detailed check.
     # None: an array validated already (updated() checks only what it was given).
-    total = 0.0
-    if A is not None:
-        flat = A.ravel()
-        total += flat.dot(flat)
-    if b is not None:
-        total += b.dot(b)
+    total = (0.0 if A is None else _scaled_sum(A)) + (0.0 if b is None else _scaled_sum(b))
     if not math.isfinite(total):
         for name, array in (("A", A), ("b", b)):
-            if array is not None and not np.isfinite(array).all():
+            if array is not None and not all_finite(array):
                 raise ValueError(f"{name} must be finite (found NaN or inf)")
 
 

@@ -66,7 +66,8 @@ class SimulationResult:
         The weights each allocation applied, when the allocator reports them
         (``info["applied_weights"]``, else ``info["weights"]``, its last row if 2-D).
     alloc_time : ndarray, shape (T,)
-        Wall-clock seconds of each allocator call.
+        Wall-clock seconds of each allocator call, timed around the call (the result's
+        ``solve_time`` leaves out entering the call and building the result).
     searched : ndarray of bool, shape (T,)
         Steps that called ``allocate`` (a search) rather than ``reallocate``.
     residual : ndarray, shape (T,)
@@ -370,7 +371,11 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
             problem = updated(A_next, u_next, lower, upper)
         else:
             problem = updated(A_next, u_next)
+        # The call as the loop sees it (solve_time leaves out entering it and building
+        # the result, about 1 us): what the allocator costs the controller.
+        called = perf_counter()
         allocation = (allocate if k % every == 0 else reallocate)(problem, previous)
+        called = perf_counter() - called
         tau = previous = allocation.tau
         if bounded:
             controller._previous_tau = tau
@@ -406,7 +411,7 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
         if type(tau) is not np.ndarray or tau.dtype is not _FLOAT64 or tau.ndim != 1:
             tau = np.asarray(tau, dtype=float).ravel()  # an allocator's own types: convert
         code = loop_step(loop_constants, plant_data, state, demand_data, work, record, tau,
-                         commands, allocation.solve_time, allocation.residual,
+                         commands, called, allocation.residual,
                          allocation.bound_violation)
         if code != 0.0:
             if code == k_.LOOP_LAST:
@@ -491,8 +496,8 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
         The same for ``Fx, Fy`` (N^2 s).
     alloc_time_median_s, alloc_time_search_median_s, alloc_time_max_s : float
     allocator_time_s : float
-        Sum of the allocator calls' ``solve_time`` over the run (s): against
-        ``wall_time_s`` (added by :func:`simulate`), the closed loop's time split.
+        Sum of the allocator calls' wall clock (``alloc_time``) over the run (s):
+        against ``wall_time_s`` (added by :func:`simulate`), the closed loop's time split.
     max_allocation_residual : float
     max_bound_violation : float
         Largest excess of an allocation over its bounds (N, N m): 0 for the

@@ -150,3 +150,31 @@ def test_problems_and_actuator_sets_survive_pickle_and_copy():
     clone = pickle.loads(pickle.dumps(actuators))
     assert clone.names == actuators.names
     np.testing.assert_array_equal(clone.fixed, actuators.fixed)
+
+
+def test_finite_checks_take_any_finite_size_without_a_warning_and_name_the_bad_array():
+    import warnings
+
+    from allocation import make_allocator
+    from allocation.base import _check_call
+    from allocation.problem import all_finite
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a sum of squares overflowed here, with a warning
+        huge = AllocationProblem(np.full((4, 12), 1e200), np.full(4, 1e300), np.ones(12))
+        huge.updated(np.full((4, 12), -1.7e308), np.full(4, 1.7e308))
+        _check_call(huge, np.full(12, 1.7e308))  # allocate's check of a warm start
+        for bad in (np.nan, np.inf, -np.inf):
+            for position in (0, 5, 47):
+                A = np.full((4, 12), 1e300)
+                A.flat[position] = bad
+                assert not all_finite(A)
+                with pytest.raises(ValueError, match="A must be finite"):
+                    huge.updated(A, np.ones(4))
+            with pytest.raises(ValueError, match="b must be finite"):
+                huge.updated(b=np.array([1.0, bad, 1.0, 1.0]))
+            with pytest.raises(ValueError, match="warm_start must be finite"):
+                _check_call(huge, np.full(12, bad))
+    with pytest.raises(ValueError, match="warm_start must be a numeric array"):
+        make_allocator("wpi").allocate(huge, warm_start=["x"] * 12)
+    assert all_finite(np.full(7, 5e-324)) and all_finite(np.zeros(3))
