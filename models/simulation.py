@@ -340,6 +340,9 @@ def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 
     # the step's A, b (and bounds, after a fault the controller was told of or with
     # slew limits), which checks only those.
     updated = controller.actuators.problem(A_next, u_next).updated
+    # What a controller does before its loop: the allocator readies its first step
+    # (nlp:ipopt with a model solves it, so that step 0 is tracked; no result changes).
+    alloc.prepare_for(updated(A_next, u_next))
     bounded = controller.rate is not None
     allocate, reallocate, every = alloc.allocate, alloc.reallocate, controller.search_every
     # The compiled step without numba's per-call type dispatch: every argument below is

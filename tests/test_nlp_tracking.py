@@ -247,7 +247,8 @@ def test_the_uvms_valve_turn_is_tracked_and_matches_ipopt_at_every_step():
     steps = tracked.time.size
     assert tracked.summary["status_counts"]["optimal"] == steps
     assert ipopt.summary["status_counts"]["optimal"] == steps
-    assert paths["ipopt"] == 1 and paths["newton"] == steps - 1, paths
+    # simulate calls prepare_for (IPOPT on the first problem): every step is tracked.
+    assert paths["newton"] == steps, paths
     np.testing.assert_allclose(tracked.tau, ipopt.tau, rtol=0, atol=1e-8)
     np.testing.assert_allclose(tracked.thruster_commands, ipopt.thruster_commands, rtol=0,
                                atol=1e-7)
