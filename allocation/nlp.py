@@ -358,10 +358,15 @@ class NlpAllocator(Allocator):
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
             if "demand_scale" in info_1:
                 info_2["demand_scale"] = info_1["demand_scale"]
-            return self._done(Outcome(tau_2, Status.INFEASIBLE, info_2, proven=True))
+            # The least residual can meet the demand after all (the first solve had
+            # stopped short): then stage two is a KKT point of the demand itself.
+            status = Status.OPTIMAL if is_feasible(problem, tau_2) else Status.INFEASIBLE
+            return self._done(Outcome(tau_2, status, info_2, proven=True))
         info_1.update(stage="two-stage", stage_two="failed, least residual kept",
                       commands=commands_1, least_residual=problem.residual(tau_1))
-        return self._done(Outcome(tau_1, Status.INFEASIBLE, info_1, proven=True))
+        # A point that meets the demand is no proof that it cannot be met: not INFEASIBLE.
+        status = Status.SUBOPTIMAL if is_feasible(problem, tau_1) else Status.INFEASIBLE
+        return self._done(Outcome(tau_1, status, info_1, proven=status is Status.INFEASIBLE))
 
     def _built_for(self, problem: AllocationProblem) -> _Built:
         key = (problem.m, problem.n)
