@@ -205,7 +205,7 @@ def run_sweep(function: Callable[[Any], Any], tasks: Sequence[Any], *,
         connect_timeout = DEFAULT_CONNECT_TIMEOUT_S
     client = _connect(scheduler, connect_timeout) if scheduler is not None else None
     sweep = Sweep(results=[], start_s=start, scheduler=scheduler)
-    n = workers if splits else min(workers, len(tasks))
+    n = workers if splits and tasks else min(workers, len(tasks))
     pool = None
     if client is None:
         sweep.workers = max(n, 1)

@@ -410,9 +410,9 @@ def idle_split(sweep: Sweep) -> dict[str, float | None]:
     """Where the workers' idle time of a sweep went, per worker (means, s): before its
     first call (``startup_s``), after its last (``tail_s``), between (``gaps_s``); a
     worker that ran nothing counts as idle throughout in ``startup_s``. ``by_worker``:
-    each worker's calls, first start and last end (s into the sweep), time in calls and
-    their CPU time. All None when the units' clocks are not this machine's (a remote
-    Dask cluster)."""
+    per worker (a list, in order of first call), its name, calls, first start and last
+    end (s into the sweep), time in calls and their CPU time. All None when the units'
+    clocks are not this machine's (a remote Dask cluster)."""
     none = {"startup_s": None, "tail_s": None, "gaps_s": None, "by_worker": None}
     n = sweep.workers
     units = sweep.units
@@ -425,7 +425,7 @@ def idle_split(sweep: Sweep) -> dict[str, float | None]:
     if len(by_worker) > n:
         return none
     startup = tail = gaps = 0.0
-    per_worker = {}
+    per_worker = []
     for worker, worker_units in by_worker.items():
         first = min(unit.start_s for unit in worker_units)
         last = max(unit.end_s for unit in worker_units)
@@ -433,12 +433,12 @@ def idle_split(sweep: Sweep) -> dict[str, float | None]:
         startup += first - sweep.start_s
         tail += sweep.end_s - last
         gaps += (last - first) - busy
-        per_worker[worker] = {"calls": len(worker_units), "first_s": first - sweep.start_s,
-                              "last_s": last - sweep.start_s, "busy_s": busy,
-                              "cpu_s": sum(unit.cpu_s for unit in worker_units)}
+        per_worker.append({"worker": worker, "calls": len(worker_units),
+                           "first_s": first - sweep.start_s, "last_s": last - sweep.start_s,
+                           "busy_s": busy, "cpu_s": sum(unit.cpu_s for unit in worker_units)})
     startup += (n - len(by_worker)) * sweep.wall_s  # workers that ran nothing
     return {"startup_s": startup / n, "tail_s": tail / n, "gaps_s": gaps / n,
-            "by_worker": per_worker}
+            "by_worker": sorted(per_worker, key=lambda entry: entry["first_s"])}
 
 
 def load_average() -> float | None:

@@ -17,6 +17,7 @@ import pytest
 from allocation import Status, available_allocators, make_allocator
 from benchmarks import problems as problem_sets
 from benchmarks.cli import main
+from benchmarks.options import settings
 
 FAST_TURN = ["--set", "trajectory.speed_deg_per_s=90", "--no-progress"]
 VALVE = ["--duration", "2", *FAST_TURN]
@@ -116,7 +117,9 @@ def test_default_scenario_is_paper(tmp_path, capsys):
                "--json", str(tmp_path / "p.json"))
     report = _json(tmp_path / "p.json")
     assert report["config"]["command"] == "paper"
-    assert list(report["valve"]["allocators"]) == ["fixed", "taguchi", "qp"]
+    # The main job's valve allocators are data/bench.toml's (nlp:ipopt joined them).
+    assert list(report["valve"]["allocators"]) == settings()["default"]["valve_allocators"]
+    assert list(report["valve"]["allocators"])[:3] == ["fixed", "taguchi", "qp"]
     assert set(report["snapshots"]["allocators"]) == {"qp", "wpi", "taguchi"}
     assert SNAPSHOT_KEYS <= set(report["snapshots"]["allocators"]["qp"])
     assert "Table 9" in out and "gap med" in out

@@ -135,8 +135,8 @@ def test_idle_split_per_worker():
     busy = sum(u.wall_s for u in units)
     idle = split["startup_s"] + split["tail_s"] + split["gaps_s"]
     assert busy + 2 * idle == pytest.approx(2 * 10.0)
-    assert split["by_worker"]["a"] == {"calls": 2, "first_s": 1.0, "last_s": 9.0,
-                                       "busy_s": 7.0, "cpu_s": 7.0}
+    assert split["by_worker"][0] == {"worker": "a", "calls": 2, "first_s": 1.0,
+                                     "last_s": 9.0, "busy_s": 7.0, "cpu_s": 7.0}
     # A worker that ran nothing idles throughout; foreign clocks give no split.
     assert idle_split(_sweep(units[:2]))["startup_s"] == pytest.approx((1.0 + 10.0) / 2)
     assert idle_split(_sweep([Unit(0, "a", 11.0, 12.0, 1.0)]))["startup_s"] is None
