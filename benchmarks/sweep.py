@@ -355,12 +355,13 @@ def _start_pool(workers: int, warm: tuple[Callable[[Any], Any], Any] | None
     """``workers`` worker processes, started now.
 
     Forked from this process (already warm: nothing to import or load) when it runs no
-    other thread, so that no lock another thread holds is copied; else from the
+    other thread, so that no lock another thread holds is copied, on Linux (macOS's
+    system libraries are not safe to fork); else from the
     forkserver, whose parent imported :data:`_PRELOAD` once, each worker then running
     ``warm``. Not a plain fork with threads: the parent may hold threads (tqdm's monitor,
     a Dask client) that a fork would copy in an undefined state.
     """
-    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+    if threading.active_count() == 1 and sys.platform.startswith("linux"):
         context = multiprocessing.get_context("fork")
         initializer = None
     else:
