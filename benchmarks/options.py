@@ -205,8 +205,9 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--scheduler``, ``--connect-timeout``, ``--no-progress``,
     ``--params`` and ``--set``."""
     parser.add_argument("--workers", type=positive_int, default=default_workers(),
-                        help="worker processes of the sweep (default: the CPU count, "
-                             f"{default_workers()} here; 1 runs in this process)")
+                        help="workers of the sweep: this process and N-1 worker processes "
+                             f"(default: the CPU count, {default_workers()} here; 1 runs "
+                             "in this process alone)")
     parser.add_argument("--scheduler", type=scheduler_address, default=None, metavar="ADDRESS",
                         help="run the sweep on this Dask distributed scheduler instead "
                              "(tcp://host:8786; needs the 'dask' extra)")

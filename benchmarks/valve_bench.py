@@ -40,6 +40,9 @@ TARGETS_S = {"fixed": 10.0, "taguchi": 30.0}
 """Wall-time targets of a 60 s run (s)."""
 ALLOCATOR_SHARE_TARGETS = {"qp": 2.0}
 """Targets of a run's wall time over the sum of its allocator calls (same run)."""
+RELATIVE_TARGETS = {"nlp:ipopt": ("qp", 5.0)}
+"""Targets of a run's wall time over another allocator's in the same invocation (issue
+10: the NLP reference in the closed loop at most 5x ``qp``'s run)."""
 POOL_EFFICIENCY_TARGET = 0.8
 """Target of a sweep's speed-up per worker process (issue 10: >= 0.8 N on N workers)."""
 STEP_COST_US = {"fixed": 28.0, "taguchi": 37.0, "qp": 16.0, "nlp:ipopt": 47.0, "cgi": 31.0,
@@ -217,7 +220,8 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
         run), ``status_counts``, ``weights_min``, ``weights_max``, ``max_abs_thruster_N``,
         and ``runs``: every run's scenario, seed, summary and status counts. ``targets``:
         the wall-time targets; ``share_targets``: the targets of wall time over allocator
-        time (:data:`ALLOCATOR_SHARE_TARGETS`), with the ratio measured.
+        time (:data:`ALLOCATOR_SHARE_TARGETS`), with the ratio measured;
+        ``relative_targets``: a run against another allocator's (:data:`RELATIVE_TARGETS`).
     series : dict
         Allocator name -> time series of the first scenario and seed (for the plots).
     """
@@ -251,8 +255,18 @@ def summarize_valve(tasks: Sequence[ValveTask], results: Sequence[dict]) -> dict
             allocator_s, _, _, ratio = time_split(summary)
             share_targets[name] = {"target": limit, "ratio": ratio, "allocator_s": allocator_s,
                                    "wall_s": summary["wall_time_s"], "met": ratio <= limit}
+    relative_targets = {}
+    for name, (baseline, limit) in RELATIVE_TARGETS.items():
+        if name in allocators and baseline in allocators:
+            wall = allocators[name]["summary"]["wall_time_s"]
+            base_wall = allocators[baseline]["summary"]["wall_time_s"]
+            ratio = wall / base_wall if base_wall > 0 else float("inf")
+            relative_targets[name] = {"baseline": baseline, "target": limit, "ratio": ratio,
+                                      "wall_s": wall, "baseline_wall_s": base_wall,
+                                      "met": ratio <= limit}
     return {"scenario": first[0], "seed": first[1], "allocators": allocators,
-            "targets": targets, "share_targets": share_targets}, series
+            "targets": targets, "share_targets": share_targets,
+            "relative_targets": relative_targets}, series
 
 
 def time_split(summary: dict[str, Any]) -> tuple[float, float, float, float]:
@@ -317,6 +331,11 @@ def print_valve(report: dict[str, Any], targets: bool = True) -> None:
         print(f"target {name}: 60 s run under {target['target_s']:g} s: "
               f"{target['projected_60s_s']:.2f} s ({'met' if target['met'] else 'MISSED'}; "
               "measured with the sweep's other runs in parallel)")
+    for name, target in (report.get("relative_targets", {}) if targets else {}).items():
+        print(f"target {name}: run at most {target['target']:g}x {target['baseline']}'s: "
+              f"{target['ratio']:.2f}x ({target['wall_s']:.2f} s against "
+              f"{target['baseline_wall_s']:.2f} s; {'met' if target['met'] else 'MISSED'}; "
+              f"same invocation)")
     for name, target in (report.get("share_targets", {}) if targets else {}).items():
         print(f"target {name}: wall time at most {target['target']:g}x its allocator calls: "
               f"{target['ratio']:.2f}x ({target['allocator_s']:.2f} s of {target['wall_s']:.2f} s; "

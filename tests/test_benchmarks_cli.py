@@ -111,6 +111,21 @@ def test_valve_tables_json_and_plots(tmp_path, capsys):
     _check_pngs(report["plots"])
 
 
+@pytest.mark.skipif("nlp:ipopt" not in available_allocators(), reason="IPOPT not available")
+def test_valve_prints_the_nlp_closed_loop_against_qp(tmp_path, capsys):
+    out = _run(capsys, "valve", *VALVE, "--allocators", "qp,nlp:ipopt", "--workers", "1",
+               "--json", str(tmp_path / "v.json"))
+    report = _json(tmp_path / "v.json")
+    target = report["relative_targets"]["nlp:ipopt"]
+    walls = {name: report["allocators"][name]["summary"]["wall_time_s"]
+             for name in ("qp", "nlp:ipopt")}
+    assert target["baseline"] == "qp" and target["target"] == 5.0
+    assert target["ratio"] == pytest.approx(walls["nlp:ipopt"] / walls["qp"])
+    assert target["met"] == (target["ratio"] <= 5.0)
+    assert "target nlp:ipopt: run at most 5x qp's: " in out
+    assert set(report["allocators"]["nlp:ipopt"]["status_counts"]) == {"optimal"}
+
+
 def test_default_scenario_is_paper(tmp_path, capsys):
     out = _run(capsys, *VALVE, "--count", "3", "--snapshot-allocators", "qp,wpi,taguchi",
                "--workers", "1", "--plots", str(tmp_path / "out"),
