@@ -70,12 +70,10 @@ def cholesky_solve(L: np.ndarray, r: np.ndarray, y: np.ndarray, m: int) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
-             upper: np.ndarray, tau: np.ndarray) -> tuple[float, float, float, float]:
-    """``(residual, demand scale, bound violation, objective)`` of ``tau`` in one pass:
-    ``max |A tau - b|`` (NaN if ``tau`` is not finite), ``max(max |b|, max_p sum_i
+def residual_and_scale(A: np.ndarray, b: np.ndarray, tau: np.ndarray) -> tuple[float, float]:
+    """``max |A tau - b|`` (NaN if ``tau`` is not finite) and ``max(max |b|, max_p sum_i
     |A_pi tau_i|)`` (:meth:`~allocation.problem.AllocationProblem.demand_tolerance`'s
-    scale), the largest excess over the bounds (0 inside) and ``sum cost_i tau_i^2``."""
+    scale), in one pass."""
     m, n = A.shape
     residual = 0.0
     scale = 0.0
@@ -90,9 +88,19 @@ def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
         if not miss <= residual:  # NaN propagates
             residual = miss
         scale = max(scale, abs(b[k]), magnitude)
+    return residual, scale
+
+
+@njit(cache=True, error_model="numpy")
+def measures(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray, tau: np.ndarray) -> tuple[float, float, float, float]:
+    """``(residual, demand scale, bound violation, objective)`` of ``tau``:
+    :func:`residual_and_scale`, the largest excess over the bounds (0 inside) and
+    ``sum cost_i tau_i^2``."""
+    residual, scale = residual_and_scale(A, b, tau)
     violation = 0.0
     objective = 0.0
-    for i in range(n):
+    for i in range(tau.size):
         violation = max(violation, lower[i] - tau[i], tau[i] - upper[i])
         objective += cost[i] * tau[i] * tau[i]
     return residual, scale, violation, objective

@@ -35,7 +35,7 @@ from numba import njit
 from .. import dense
 from .. import wpi as _wpi  # wpi imports this module: its functions are read at call time
 from ..base import Allocator, AllocatorTags, Outcome, norms
-from ..dense import cholesky_in_place, cholesky_solve, measures
+from ..dense import cholesky_in_place, cholesky_solve, measures, residual_and_scale
 from ..problem import ActuatorSet, AllocationProblem
 from ..result import Status
 from ..settings import RESIDUAL_TOL
@@ -90,19 +90,7 @@ def closed_form(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
             for k in range(m):
                 s += A[k, i] * y[k]
             x[i] = inverse[i] * s
-    worst = 0.0
-    scale = 0.0
-    for k in range(m):
-        produced = 0.0
-        magnitude = 0.0
-        for i in range(n):
-            term = A[k, i] * x[i]
-            produced += term
-            magnitude += abs(term)
-        miss = abs(produced - r[k])
-        if not miss <= worst:  # NaN propagates
-            worst = miss
-        scale = max(scale, abs(r[k]), magnitude)
+    worst, scale = residual_and_scale(A, r, x)
     return x, worst <= tolerance * scale
 
 
