@@ -1,9 +1,9 @@
 """``uvms-bench``: the benchmark command line.
 
 Without a subcommand it runs the paper's scenario end to end (``uvms-bench paper``):
-the 60 s valve turn with fixed, taguchi and qp (tables like the paper's Tables 7-11,
+the 60 s valve turn with fixed, taguchi, qp and nlp:ipopt (tables like the paper's Tables 7-11,
 figures like its Figs. 11-15 in out/) and a short snapshots table of every allocator's
-gap to the optimum and time per call; about 30 s on two cores.
+gap to the optimum and time per call; about 10 s on two cores.
 
 Subcommands are modules with ``add_arguments(parser)`` and ``run(args) -> dict``; this
 module adds ``--json`` and ``--csv`` to every one and writes the returned dict with the

@@ -1,17 +1,14 @@
 """``uvms-bench`` (no subcommand, or ``uvms-bench paper``): the paper's scenario end to end.
 
 The 60 s valve turn of the paper with ``fixed`` (W_fixed, its baseline), ``taguchi``
-(its method) and ``qp`` (the exact optimum of the same objective), printing the
+(its method), ``qp`` (the exact optimum of the same objective) and ``nlp:ipopt`` (the
+optimum with the thrusters' nonlinear model, tracked from step to step), printing the
 analogues of its Tables 7-11 and writing the figures of its Figs. 11-15 to ``out/``;
-then a short snapshots table: every available allocator, ``nlp:ipopt`` included, on
-allocation problems recorded along the turn under several plant scenarios, with its
-gap to the optimum and its time per call; then, from the same problems, the table of
-the real-time (non-exact) methods against the optimum
-(:mod:`benchmarks.realtime_table`). All runs share one pool of worker
-processes: about 30 s on two cores (the target: under 2 minutes). ``nlp:ipopt`` in
-the closed loop takes about 2 ms a step, 2 minutes for the 60 s turn alone: run it
-with ``uvms-bench valve``.
-"""
+then a short snapshots table: every available allocator on allocation problems recorded
+along the turn under several plant scenarios, with its gap to the optimum and its time
+per call; then, from the same problems, the table of the real-time (non-exact) methods
+against the optimum (:mod:`benchmarks.realtime_table`). All runs share one sweep's
+workers: about 10 s on two cores (the target: under 2 minutes)."""
 
 from __future__ import annotations
 
