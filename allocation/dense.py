@@ -12,10 +12,10 @@ A file whose kernels call these writes, once::
     def _built_with() -> int:
         return _SOURCES
 
-    def ensure_fresh() -> bool:
+    def ensure_fresh() -> bool:   # guarded by a once-a-process flag in the callers
         return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
 
-and calls ``ensure_fresh()`` before its kernels' first use (when it is imported):
+and calls ``ensure_fresh()`` (once a process) before its kernels' first use:
 a cached ``_built_with`` returns the fingerprint of the sources it was compiled
 against, and on a mismatch every kernel of that file is recompiled (caches rewritten).
 """

@@ -439,6 +439,7 @@ def compile_kernels() -> None:
         array.setflags(write=False)
         return array
 
+    ensure_fresh()
     nx, ng = 2, 1
     # f = x0^2 + x1^2, g = x0 + x1 = 1: one Newton step lands on (0.5, 0.5).
     values = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 0.0, 0.0, 2.0])
@@ -458,8 +459,14 @@ def compile_kernels() -> None:
 
 
 def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    """Recompile this file's kernels if allocation.dense changed since they were cached
+    (once a process, before their first use: loading the first kernel costs numba's
+    start-up, which a plain import should not pay)."""
+    global _fresh
+    if _fresh:
+        return False
+    _fresh = True
     return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
 
 
-ensure_fresh()
+_fresh = False

@@ -100,6 +100,8 @@ def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
     closed form (:func:`closed_form`) when it reproduces ``r`` to the demand tolerance;
     otherwise (free columns of lower rank, or an ill-conditioned Gram matrix) ``wpi``'s
     robust forms on the free columns (:func:`_least_squares_rule`)."""
+    if not _fresh:
+        ensure_fresh()
     x, ok = closed_form(A, r, inverse, RESIDUAL_TOL)
     if ok:
         return x
@@ -223,8 +225,14 @@ class CascadedGeneralizedInverse(Allocator):
 
 
 def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    """Recompile this file's kernels if allocation.dense changed since they were cached
+    (once a process, before their first use: loading the first kernel costs numba's
+    start-up, which a plain import should not pay)."""
+    global _fresh
+    if _fresh:
+        return False
+    _fresh = True
     return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
 
 
-ensure_fresh()
+_fresh = False

@@ -153,6 +153,8 @@ class FixedPoint(Allocator):
         start = _NO_START if warm_start is None else np.array(warm_start, dtype=float)
         weights = problem.demand_weights
         q = _ones(problem.m) if weights is None else weights * weights
+        if not _fresh:
+            ensure_fresh()
         tau = fixed_point(np.ascontiguousarray(problem.A), problem.b, q,
                           problem.actuators.tie_break_cost, self.eps, problem.lower,
                           problem.upper, start, self.iterations)
@@ -164,8 +166,14 @@ _NO_START = np.empty(0)
 
 
 def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    """Recompile this file's kernels if allocation.dense changed since they were cached
+    (once a process, before their first use: loading the first kernel costs numba's
+    start-up, which a plain import should not pay)."""
+    global _fresh
+    if _fresh:
+        return False
+    _fresh = True
     return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
 
 
-ensure_fresh()
+_fresh = False

@@ -437,6 +437,8 @@ class WeightedLeastSquares(Allocator):
         q = _ones(problem.m) if weights is None else weights * weights
         A, b, w = problem.A, problem.b, problem.actuators.tie_break_cost
         lower, upper = problem.lower, problem.upper
+        if not _fresh:
+            ensure_fresh()
         tau, W, iterations, code = wls_kernel(A, b, w, q, self.gamma, lower, upper, working,
                                               start, self.max_iterations)
         converged = code == CONVERGED
@@ -465,8 +467,14 @@ def _ones(m: int) -> np.ndarray:
 
 
 def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached."""
+    """Recompile this file's kernels if allocation.dense changed since they were cached
+    (once a process, before their first use: loading the first kernel costs numba's
+    start-up, which a plain import should not pay)."""
+    global _fresh
+    if _fresh:
+        return False
+    _fresh = True
     return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
 
 
-ensure_fresh()
+_fresh = False
