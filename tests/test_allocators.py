@@ -424,7 +424,8 @@ class _Buggy(Allocator):
     name = "test:buggy"
 
     def _solve(self, problem, warm_start):
-        return None[0]  # a programming error, not a solver failure
+        missing = None
+        return missing[0]  # a programming error (TypeError), not a solver failure
 
 
 def test_strict_mode_surfaces_bugs_and_production_reports_them():
