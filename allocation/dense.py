@@ -12,17 +12,19 @@ A file whose kernels call these writes, once::
     def _built_with() -> int:
         return _SOURCES
 
-    def ensure_fresh() -> bool:   # guarded by a once-a-process flag in the callers
-        return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
+    freshness = dense.Freshness(__name__, _built_with, _SOURCES)
 
-and calls ``ensure_fresh()`` (once a process) before its kernels' first use:
-a cached ``_built_with`` returns the fingerprint of the sources it was compiled
-against, and on a mismatch every kernel of that file is recompiled (caches rewritten).
+and calls ``freshness.ensure()`` before its kernels' first use (``if not
+freshness.done``: once a process, not at import, since loading the first cached kernel
+costs numba's start-up): a cached ``_built_with`` returns the fingerprint of the sources
+it was compiled against, and on a mismatch every kernel of that file is recompiled
+(caches rewritten).
 """
 
 from __future__ import annotations
 
 import hashlib
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -123,6 +125,22 @@ def fingerprint(*modules: ModuleType) -> int:
     """A number that changes when the source of any of ``modules`` does."""
     digest = hashlib.sha256(b"".join(Path(module.__file__).read_bytes() for module in modules))
     return int(digest.hexdigest()[:15], 16)
+
+
+class Freshness:
+    """The check of one file whose kernels call these (the module docs)."""
+
+    def __init__(self, module_name: str, built_with: Dispatcher, expected: int) -> None:
+        self.module_name, self.built_with, self.expected = module_name, built_with, expected
+        self.done = False
+
+    def ensure(self) -> bool:
+        """:func:`refresh` the file's kernels, the first time this process asks; True if
+        they were recompiled."""
+        if self.done:
+            return False
+        self.done = True
+        return refresh(self.built_with, self.expected, sys.modules[self.module_name])
 
 
 def refresh(built_with: Dispatcher, expected: int, module: ModuleType) -> bool:

@@ -92,7 +92,7 @@ class _Tracker:
     def __init__(self, built: _Built, solution) -> None:
         """From IPOPT's solution ``(x, p, lbx, ubx, lbg, ubg, lam_g)`` of ``least_cost``."""
         x, p, lbx, ubx, lbg, ubg, lam_g = solution
-        nlp_newton.ensure_fresh()  # once a process: the kernels below call dense's
+        nlp_newton.freshness.ensure()  # once a process: the kernels below call dense's
         nx, ng = x.size, lam_g.size
         self.built, self.nx, self.ng = built, nx, ng
         self.produced = np.setdiff1d(np.arange(built.tau_of.size1_out(0)), built.free)

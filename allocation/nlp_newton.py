@@ -35,8 +35,6 @@ Everything here is compiled (numba, ``cache=True``); the kernels call
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from numba import njit
 
@@ -49,6 +47,9 @@ _SOURCES = dense.fingerprint(dense)
 @njit(cache=True)
 def _built_with() -> int:
     return _SOURCES
+
+
+freshness = dense.Freshness(__name__, _built_with, _SOURCES)
 
 # Side of each constraint in the active set (the int8 array ``states``: ``g``, then ``x``).
 INACTIVE, LOWER, UPPER, EQUAL = 0, -1, 1, 2
@@ -439,7 +440,7 @@ def compile_kernels() -> None:
         array.setflags(write=False)
         return array
 
-    ensure_fresh()
+    freshness.ensure()
     nx, ng = 2, 1
     # f = x0^2 + x1^2, g = x0 + x1 = 1: one Newton step lands on (0.5, 0.5).
     values = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 0.0, 0.0, 2.0])
@@ -457,16 +458,3 @@ def compile_kernels() -> None:
     verify(values, store, states, work, nx, ng, 1e-10, 1e-9)
     efforts(A, b, lower, upper, cost, values, store, free, produced, np.empty(2), nx)
 
-
-def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached
-    (once a process, before their first use: loading the first kernel costs numba's
-    start-up, which a plain import should not pay)."""
-    global _fresh
-    if _fresh:
-        return False
-    _fresh = True
-    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
-
-
-_fresh = False

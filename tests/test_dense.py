@@ -39,10 +39,10 @@ def test_cholesky_refuses_what_is_not_positive_definite_or_not_above_the_floor()
 def test_callers_carry_the_fingerprint_of_the_dense_kernels():
     expected = dense.fingerprint(dense)
     for module in (cgi, fxp, wls, nlp_newton):
-        module.ensure_fresh()
+        module.freshness.ensure()
         assert module._SOURCES == expected
         assert module._built_with() == expected
-        assert module.ensure_fresh() is False  # once a process
+        assert module.freshness.done and module.freshness.ensure() is False  # once
 
 
 def test_refresh_recompiles_a_file_whose_cache_predates_its_callees(tmp_path, monkeypatch):

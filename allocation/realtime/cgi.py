@@ -27,8 +27,6 @@ free). Not exact: no optimality is claimed even when the demand is met.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from numba import njit
 
@@ -47,6 +45,9 @@ _SOURCES = dense.fingerprint(dense)
 @njit(cache=True)
 def _built_with() -> int:
     return _SOURCES
+
+
+freshness = dense.Freshness(__name__, _built_with, _SOURCES)
 
 
 def bounded_outcome(problem: AllocationProblem, tau: np.ndarray, info: dict) -> Outcome:
@@ -100,8 +101,8 @@ def _free_solve(A: np.ndarray, r: np.ndarray, inverse: np.ndarray,
     closed form (:func:`closed_form`) when it reproduces ``r`` to the demand tolerance;
     otherwise (free columns of lower rank, or an ill-conditioned Gram matrix) ``wpi``'s
     robust forms on the free columns (:func:`_least_squares_rule`)."""
-    if not _fresh:
-        ensure_fresh()
+    if not freshness.done:
+        freshness.ensure()
     x, ok = closed_form(A, r, inverse, RESIDUAL_TOL)
     if ok:
         return x
@@ -223,16 +224,3 @@ class CascadedGeneralizedInverse(Allocator):
         return bounded_outcome(problem, tau,
                                  {"solver": self.name, "weights": weights, "rounds": rounds})
 
-
-def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached
-    (once a process, before their first use: loading the first kernel costs numba's
-    start-up, which a plain import should not pay)."""
-    global _fresh
-    if _fresh:
-        return False
-    _fresh = True
-    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
-
-
-_fresh = False

@@ -32,7 +32,6 @@ SUBOPTIMAL when the result meets the demand to the package's tolerance; never OP
 from __future__ import annotations
 
 import numbers
-import sys
 
 import numpy as np
 from numba import njit
@@ -51,6 +50,9 @@ _SOURCES = dense.fingerprint(dense)
 @njit(cache=True)
 def _built_with() -> int:
     return _SOURCES
+
+
+freshness = dense.Freshness(__name__, _built_with, _SOURCES)
 
 #: QCAT 1.2 ``fxp_alloc.m``: ``gamma = 1e3``, i.e. ``eps = 1 / (1 + gamma)``, and
 #: ``imax = 100`` iterations.
@@ -153,8 +155,8 @@ class FixedPoint(Allocator):
         start = _NO_START if warm_start is None else np.array(warm_start, dtype=float)
         weights = problem.demand_weights
         q = _ones(problem.m) if weights is None else weights * weights
-        if not _fresh:
-            ensure_fresh()
+        if not freshness.done:
+            freshness.ensure()
         tau = fixed_point(np.ascontiguousarray(problem.A), problem.b, q,
                           problem.actuators.tie_break_cost, self.eps, problem.lower,
                           problem.upper, start, self.iterations)
@@ -164,16 +166,3 @@ class FixedPoint(Allocator):
 
 _NO_START = np.empty(0)
 
-
-def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached
-    (once a process, before their first use: loading the first kernel costs numba's
-    start-up, which a plain import should not pay)."""
-    global _fresh
-    if _fresh:
-        return False
-    _fresh = True
-    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
-
-
-_fresh = False

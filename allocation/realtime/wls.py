@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import sys
 
 import numpy as np
 from numba import njit
@@ -69,6 +68,9 @@ _SOURCES = dense.fingerprint(dense)
 @njit(cache=True)
 def _built_with() -> int:
     return _SOURCES
+
+
+freshness = dense.Freshness(__name__, _built_with, _SOURCES)
 
 #: QCAT 1.2 ``wls_alloc.m``'s defaults: ``gamma = 1e6``, ``imax = 100``.
 DEFAULT_GAMMA = 1e6
@@ -437,8 +439,8 @@ class WeightedLeastSquares(Allocator):
         q = _ones(problem.m) if weights is None else weights * weights
         A, b, w = problem.A, problem.b, problem.actuators.tie_break_cost
         lower, upper = problem.lower, problem.upper
-        if not _fresh:
-            ensure_fresh()
+        if not freshness.done:
+            freshness.ensure()
         tau, W, iterations, code = wls_kernel(A, b, w, q, self.gamma, lower, upper, working,
                                               start, self.max_iterations)
         converged = code == CONVERGED
@@ -465,16 +467,3 @@ def _ones(m: int) -> np.ndarray:
         ones = _ONES[m] = np.ones(m)
     return ones
 
-
-def ensure_fresh() -> bool:
-    """Recompile this file's kernels if allocation.dense changed since they were cached
-    (once a process, before their first use: loading the first kernel costs numba's
-    start-up, which a plain import should not pay)."""
-    global _fresh
-    if _fresh:
-        return False
-    _fresh = True
-    return dense.refresh(_built_with, _SOURCES, sys.modules[__name__])
-
-
-_fresh = False
