@@ -139,8 +139,9 @@ class Freshness:
         they were recompiled."""
         if self.done:
             return False
-        self.done = True
-        return refresh(self.built_with, self.expected, sys.modules[self.module_name])
+        refreshed = refresh(self.built_with, self.expected, sys.modules[self.module_name])
+        self.done = True  # after: a refresh that raised is tried again
+        return refreshed
 
 
 def refresh(built_with: Dispatcher, expected: int, module: ModuleType) -> bool:
@@ -149,6 +150,9 @@ def refresh(built_with: Dispatcher, expected: int, module: ModuleType) -> bool:
     if built_with() == expected:
         return False
     for value in list(vars(module).values()):
-        if isinstance(value, Dispatcher) and value.py_func.__module__ == module.__name__:
+        if isinstance(value, Dispatcher) and value.py_func.__module__ == module.__name__ \
+                and value is not built_with:
             value.recompile()
+    # Last: until here a crash leaves the old fingerprint cached, hence a retry.
+    built_with.recompile()
     return True

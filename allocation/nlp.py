@@ -330,10 +330,14 @@ class NlpAllocator(Allocator):
             # The thruster-level NLP is not the QP the duality certificate is written
             # for: OPTIMAL is IPOPT's KKT point (tol 1e-12) that meets the demand and
             # the bounds, a local optimum of the nonlinear model (documented).
-            outcome = (Outcome(tau, Status.OPTIMAL, info, proven=True) if is_feasible(problem, tau)
-                       else None)
-            if outcome is not None and reduced is None and self.tracking:
-                self._tracked = _Tracker(built, self._solution)
+            # (A least-cost solve that stalls, e.g. from a degenerate start, goes to the
+            # two stages: stage one retries from the model's initial commands, and stage
+            # two is OPTIMAL when it meets the demand after all.)
+            outcome = None
+            if reduced is None:
+                outcome = self._least_cost_outcome(built, problem, tau, info)
+            elif is_feasible(problem, tau):
+                outcome = Outcome(tau, Status.OPTIMAL, info, proven=True)
         if outcome is not None:
             return self._done(outcome)
         if self.actuator_model is None:
@@ -344,18 +348,21 @@ class NlpAllocator(Allocator):
             tau_1, info_1 = self._run(built, problem, warm_start, stage="max_scale")
             target = None if tau_1 is None else info_1["demand_scale"] * problem.b
         if tau_1 is None:  # least residual (also when no multiple of b is attainable)
-            tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
+            tau_1, info_1 = self._least_residual(built, problem, warm_start)
             target = None if tau_1 is None else problem.A @ tau_1
         if tau_1 is None:
             raise RuntimeError(f"IPOPT failed on both stages: {info_1.get('return_status')}")
         commands_1 = info_1["commands"]
         reachable = problem.with_policy().with_demand(target)
-        tau_2, info_2 = solve(reachable)
-        if is_feasible(reachable, tau_2):
-            if self.tracking and reachable.m == problem.m:
-                # Stage two is the least-cost NLP of the demand reached: the next step
-                # tracks from its optimum.
-                self._tracked = _Tracker(built, self._solution)
+        # From stage one's point: it reaches the target (a degenerate start can stall).
+        tau_2, info_2 = self._run(built, reachable, tau_1, "least_cost", commands_1)
+        stage_two = (self._least_cost_outcome(built, reachable, tau_2, info_2)
+                     if reachable.m == problem.m else None)
+        if stage_two is not None:
+            # Stage two is the least-cost NLP of the demand reached (the next step tracks
+            # from its optimum, when tracking).
+            tau_2, info_2 = stage_two.tau, stage_two.info
+        if stage_two is not None or is_feasible(reachable, tau_2):
             info_2.update(stage="two-stage", least_residual=problem.residual(tau_1))
             if "demand_scale" in info_1:
                 info_2["demand_scale"] = info_1["demand_scale"]
@@ -368,6 +375,54 @@ class NlpAllocator(Allocator):
         # A point that meets the demand is no proof that it cannot be met: not INFEASIBLE.
         status = Status.SUBOPTIMAL if is_feasible(problem, tau_1) else Status.INFEASIBLE
         return self._done(Outcome(tau_1, status, info_1, proven=status is Status.INFEASIBLE))
+
+    def _least_cost_outcome(self, built: _Built, target: AllocationProblem,
+                            tau: np.ndarray | None, info: dict) -> Outcome | None:
+        """IPOPT's least-cost point of ``target`` as an OPTIMAL outcome: as it is when it
+        meets the demand and the bounds, else polished by Newton's method from it (the
+        tracking step, verified: IPOPT stops within its tolerances, and a relative
+        demand tolerance with no floor, as at ``b = 0``, can be tighter); None when
+        neither checks out. Starts tracking from it (with ``tracking``)."""
+        solution = getattr(self, "_solution", None)
+        if solution is None or tau is None:
+            return None
+        tracker = None
+        if is_feasible(target, tau):
+            outcome = Outcome(tau, Status.OPTIMAL, info, proven=True)
+            if self.tracking:
+                tracker = _Tracker(built, solution)
+        else:
+            tracker = _Tracker(built, solution)
+            outcome = tracker.step(target, self.previous_commands, self._dt())
+            if outcome is None:
+                return None
+            outcome.info.update({key: value for key, value in info.items()
+                                 if key not in outcome.info}, path="ipopt, newton polish")
+        if self.tracking:
+            self._tracked = tracker
+        return outcome
+
+    def _least_residual(self, built: _Built, problem: AllocationProblem, warm_start):
+        """Stage one: IPOPT's least residual, and once more from the model's initial
+        commands when the first does not meet the demand (the NLP is nonconvex: a
+        degenerate start can stop at a local minimum); the smaller residual."""
+        tau_1, info_1 = self._run(built, problem, warm_start, stage="least_residual")
+        if tau_1 is not None and is_feasible(problem, tau_1):
+            return tau_1, info_1
+        retry, info_retry = self._run(built, problem, None, "least_residual",
+                                      self._initial_commands())
+        if retry is not None and (tau_1 is None or self._weighted_residual(problem, retry)
+                                  < self._weighted_residual(problem, tau_1)):
+            return retry, info_retry
+        return tau_1, info_1
+
+    @staticmethod
+    def _weighted_residual(problem: AllocationProblem, tau: np.ndarray) -> float:
+        weights = 1.0 if problem.demand_weights is None else problem.demand_weights
+        return float(np.linalg.norm(weights * (problem.A @ tau - problem.b)))
+
+    def _initial_commands(self) -> np.ndarray:
+        return np.asarray(self.actuator_model.initial_commands(), dtype=float)
 
     def _built_for(self, problem: AllocationProblem) -> _Built:
         key = (problem.m, problem.n)
@@ -383,7 +438,8 @@ class NlpAllocator(Allocator):
     def _dt(self) -> float:
         return self.dt if self.dt is not None else np.inf
 
-    def _run(self, built: _Built, problem: AllocationProblem, warm_start, stage: str):
+    def _run(self, built: _Built, problem: AllocationProblem, warm_start, stage: str,
+             start_commands: np.ndarray | None = None):
         model = self.actuator_model
         free = built.free
         dt = self._dt()
@@ -395,7 +451,8 @@ class NlpAllocator(Allocator):
                             self.previous_commands, [dt], b])
         start_tau = (np.clip(np.zeros(problem.n), problem.lower, problem.upper)
                      if warm_start is None else np.asarray(warm_start, dtype=float))
-        x0 = np.concatenate([start_tau[free], self.previous_commands])
+        x0 = np.concatenate([start_tau[free], self.previous_commands
+                             if start_commands is None else start_commands])
         lbx = np.concatenate([problem.lower[free],
                               model.command_lower if model else np.zeros(0)])
         ubx = np.concatenate([problem.upper[free],

@@ -105,7 +105,7 @@ def load_problem(A, b, lower, upper, cost, previous, dt, free, produced, p, stor
     ``free.size`` entries (the commands' bounds stay as set), ``g = [A tau (= b),
     tau[produced], the model's constraints]`` its ``b`` and ``lower``/``upper`` rows (the
     model's stay). Components whose bounds meet are EQUAL; EQUAL ones whose bounds no
-    longer meet become INACTIVE.
+    longer meet, and ones held at a bound that became infinite, become INACTIVE.
     """
     m, n = A.shape
     for j in range(n):
@@ -132,7 +132,8 @@ def load_problem(A, b, lower, upper, cost, previous, dt, free, produced, p, stor
         low, up = (lbg[i], ubg[i]) if i < ng else (lbx[i - ng], ubx[i - ng])
         if low == up:
             states[i] = EQUAL
-        elif states[i] == EQUAL:
+        elif states[i] == EQUAL or (states[i] == UPPER and not np.isfinite(up)) or (
+                states[i] == LOWER and not np.isfinite(low)):
             states[i] = INACTIVE
 
 
@@ -282,6 +283,11 @@ def verify(kkt_values, store, states, work, nx, ng, primal_tol, dual_tol):
             stationarity = max(stationarity, abs(acc))
     if not stationarity <= dual_tol * scale:
         return REJECT, -1, 0
+    for i in range(ng):  # the held rows hold (Newton's last step is not trusted alone)
+        if states[i] != INACTIVE:
+            target = _target(states[i], lbg[i], ubg[i])
+            if not abs(kkt_values[nx + i] - target) <= primal_tol * (1.0 + abs(target)):
+                return REJECT, -1, 0
     worst, worst_index, worst_side = 0.0, -1, 0
     for i in range(ng + nx):
         if i < ng:
@@ -311,36 +317,50 @@ def verify(kkt_values, store, states, work, nx, ng, primal_tol, dual_tol):
             wrong, wrong_index = multiplier, i
     if wrong_index >= 0:
         return DROP, wrong_index, 0
-    if not _second_order(kkt_values, states, work, nx, ng):
+    if not _second_order(kkt_values, states, lam_g, lam_x, dual_tol * scale, work, nx, ng):
         return REJECT, -1, 0
     return ACCEPT, -1, 0
 
 
 @njit(cache=True)
-def _second_order(kkt_values, states, work, nx, ng):
-    """Whether the active gradients are independent and the Lagrangian's Hessian is
-    positive definite on their null space.
+def _strongly_held(states, lam_g, lam_x, i, ng, weak):
+    """Constraint ``i`` of ``[g, x]`` is held with a multiplier above ``weak`` (or is an
+    equality): the ones whose null space the second-order condition is tested on."""
+    if states[i] == EQUAL:
+        return True
+    if states[i] == INACTIVE:
+        return False
+    return abs(lam_g[i] if i < ng else lam_x[i - ng]) > weak
 
-    Elimination with complete pivoting of the active gradients ``C`` (rows) picks
-    ``r`` basic components; the null space is spanned by ``Z = [-C_B^-1 C_N; I]``
-    (one column per other component), and Cholesky's method on ``Z^T H Z`` decides."""
+
+@njit(cache=True)
+def _second_order(kkt_values, states, lam_g, lam_x, weak, work, nx, ng):
+    """Whether the Lagrangian's Hessian is positive definite on the null space of the
+    strongly held constraints' gradients (equalities, and held bounds whose multiplier
+    is above ``weak``): the second-order sufficient condition, also where strict
+    complementarity fails (a weakly held bound's direction is tested too), and the
+    gradients independent.
+
+    Elimination with complete pivoting of those gradients ``C`` (rows) picks ``r``
+    basic components; the null space is spanned by ``Z = [-C_B^-1 C_N; I]`` (one column
+    per other component), and Cholesky's method on ``Z^T H Z`` decides."""
     jac = nx + ng
     hes = jac + ng * nx
     n_active = 0
     for i in range(ng + nx):
-        if states[i] != INACTIVE:
+        if _strongly_held(states, lam_g, lam_x, i, ng, weak):
             n_active += 1
     if n_active > nx:
         return False
     C = work[:n_active * nx].reshape(n_active, nx)
     row = 0
     for i in range(ng):
-        if states[i] != INACTIVE:
+        if _strongly_held(states, lam_g, lam_x, i, ng, weak):
             for j in range(nx):
                 C[row, j] = kkt_values[jac + j * ng + i]
             row += 1
     for j in range(nx):
-        if states[ng + j] != INACTIVE:
+        if _strongly_held(states, lam_g, lam_x, ng + j, ng, weak):
             for c in range(nx):
                 C[row, c] = 0.0
             C[row, j] = 1.0
@@ -424,9 +444,11 @@ def states_from_solution(values: np.ndarray, lam: np.ndarray, lower: np.ndarray,
     where ``lower == upper``; int8 of the shape of ``values``. (Multipliers alone do not
     tell: an interior point's inactive ones are small, not zero, and so can the active
     ones be when the cost is.)"""
-    with np.errstate(invalid="ignore"):
-        at_upper = (upper - values <= closeness * (1.0 + np.abs(upper))) & (lam >= 0.0)
-        at_lower = (values - lower <= closeness * (1.0 + np.abs(lower))) & (lam <= 0.0)
+    with np.errstate(invalid="ignore"):  # an infinite bound is never held
+        at_upper = (np.isfinite(upper) & (upper - values <= closeness * (1.0 + np.abs(upper)))
+                    & (lam >= 0.0))
+        at_lower = (np.isfinite(lower) & (values - lower <= closeness * (1.0 + np.abs(lower)))
+                    & (lam <= 0.0))
     states = np.where(at_upper, UPPER, np.where(at_lower, LOWER, INACTIVE))
     states[lower == upper] = EQUAL
     return states.astype(np.int8)

@@ -468,10 +468,10 @@ def _validated_policy(policy, weights, m: int) -> tuple[str, np.ndarray | None]:
 
 def all_finite(array: np.ndarray) -> bool:
     """Whether a float array has no NaN or inf, by one BLAS dot (cheaper than a
-    reduction) with ``2^-1000`` in every entry: finite entries of any size give a
-    finite sum (each term at most ``2^24``: no overflow, no warning), a NaN or an inf
-    does not (an inf stays inf; only ``inf`` beside ``-inf`` makes a NaN with numpy's
-    'invalid' warning)."""
+    reduction) with ``2^-600`` in every entry: finite entries of any size give a finite
+    sum (each term at most ``2^424``: no overflow, no warning; products turn subnormal,
+    and slow, only below ``2^-422``), a NaN or an inf does not (an inf stays inf; only
+    ``inf`` beside ``-inf`` makes a NaN, with numpy's 'invalid' warning)."""
     return math.isfinite(_scaled_sum(array))
 
 
@@ -479,7 +479,7 @@ def _scaled_sum(array: np.ndarray) -> float:
     flat = array.ravel()
     scales = _TINY.get(flat.size)
     if scales is None:
-        scales = _TINY.setdefault(flat.size, np.full(flat.size, 2.0 ** -1000))
+        scales = _TINY.setdefault(flat.size, np.full(flat.size, 2.0 ** -600))
     return flat.dot(scales)
 
 

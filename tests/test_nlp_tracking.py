@@ -287,3 +287,62 @@ def test_tracked_local_optima_are_no_worse_than_ipopt_at_every_step(seed):
     assert worse <= 2, worse
     reachable = sum(result.status is Status.OPTIMAL for result in theirs)
     assert paths["newton"] >= reachable // 2, (paths, reachable)
+
+
+@pytest.mark.parametrize("tracking", [True, False])
+def test_a_zero_demand_after_a_moving_one_is_optimal_not_infeasible(tracking):
+    # The demand tolerance is relative with no floor: at b = 0 IPOPT's point (1.7e-8
+    # efforts) missed it and two stages from the last commands reported INFEASIBLE.
+    allocator = _tracker(tracking=tracking)
+    first = allocator.allocate(ACTUATORS.problem(A, [0.2, 0.06]))
+    zero = allocator.allocate(ACTUATORS.problem(A, [0.0, 0.0]), first.tau)
+    assert zero.status is Status.OPTIMAL and zero.residual == 0.0
+    np.testing.assert_allclose(zero.tau, 0.0, atol=1e-12)
+
+
+def test_a_degenerate_start_does_not_make_a_reachable_demand_infeasible():
+    # Zero thrust with the tilt at its bound: the effort's Jacobian in the tilt vanishes
+    # there, and IPOPT's least residual from it stopped at a local minimum (0.65).
+    allocator = _tracker(model={"max_thrust": 2.5}, tracking=False)
+    allocator.previous_commands = np.array([0.0, 1.18])
+    problem = ACTUATORS.problem(A, [0.98, -0.515], [-10.0, -10.0, 0.43], [10.0, 10.0, 0.43])
+    result = allocator.allocate(problem)
+    assert result.status is Status.OPTIMAL, result.info
+    f, tilt = result.info["commands"]
+    np.testing.assert_allclose([f * math.cos(tilt), f * math.sin(tilt)], [0.55, -0.515],
+                               atol=1e-9)
+
+
+class _UnboundedTilt(PolarThruster):
+    def __init__(self) -> None:
+        super().__init__()
+        self.command_lower, self.command_upper = np.array([-2.0, -np.inf]), np.array([2.0, np.inf])
+
+
+@pytest.mark.parametrize("case", ["tilt", "efforts"])
+def test_infinite_bounds_are_never_held_so_tracking_runs(case):
+    # An infinite bound passed the closeness test (inf <= inf): held at +-inf, every
+    # Newton step was NaN and every call went to IPOPT.
+    model = _UnboundedTilt() if case == "tilt" else PolarThruster()
+    actuators = ACTUATORS if case == "tilt" else ActuatorSet(
+        [0.0, 0.0, 1.0], [-np.inf, -np.inf, -5.0], [np.inf, np.inf, 5.0])
+    allocator = make_allocator("nlp:ipopt", actuator_model=model, dt=0.01)
+    problems = [actuators.problem(A, [1.0 + 0.01 * k, 0.2]) for k in range(6)]
+    results, paths = _paths(allocator, problems)
+    assert paths == Counter({"ipopt": 1, "newton": 5})
+    assert all(result.status is Status.OPTIMAL for result in results)
+    assert nn.states_from_solution(np.array([0.3, 0.3]), np.array([1e-14, -1e-14]),
+                                   np.full(2, -np.inf), np.full(2, np.inf), 1e-8).tolist() \
+        == [nn.INACTIVE, nn.INACTIVE]
+
+
+def test_verify_tests_the_direction_of_a_weakly_held_bound():
+    # f = -x0^2 + x1^2 + x1 / 2 with x0 <= 0 held at 0 by a zero multiplier: stationary,
+    # but f decreases along x0 < 0. Testing only the held set's null space accepted it.
+    inf = np.inf
+    verdict, _ = _verdict([0.0, 0.0], [[-2, 0], [0, 2]], [0.0, -0.25], [0, nn.UPPER, 0],
+                          [-inf, -inf], [0.0, inf])
+    assert verdict == (nn.REJECT, -1)
+    verdict, _ = _verdict([-1.0, 0.0], [[-2, 0], [0, 2]], [0.0, -0.25], [0, nn.UPPER, 0],
+                          [-inf, -inf], [0.0, inf])  # strongly held: x0 cannot move
+    assert verdict == (nn.ACCEPT, -1)
