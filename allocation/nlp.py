@@ -11,7 +11,14 @@ The NLP is built once per problem shape ``(m, n)``: ``A``, the cost, the previou
 commands and ``dt`` are parameters; ``b`` and the bounds enter as constraint bounds.
 Unreachable demand: two stages (least ``||A tau - b||^2`` under all constraints, then
 least cost with ``A tau = A tau_1``), status INFEASIBLE; without a model, stage 1 is
-the bounded least squares of :mod:`allocation.qp.formulation`.
+the bounded least squares of :mod:`allocation.qp.formulation`. With a model both stages
+are local (the NLP is nonconvex): stage one runs from the last commands and, when that
+misses the demand, again from the model's initial commands (a zero-thrust start can
+stop at a local minimum), keeping the smaller residual; stage two starts from stage
+one's point. When the demand turns out to be met, the status is OPTIMAL (SUBOPTIMAL if
+stage two failed), never INFEASIBLE. A least-cost point IPOPT leaves just outside the
+demand tolerance (relative, with no floor: at ``b = 0`` it is round-off) is polished by
+the verified Newton step below.
 
 With a model, successive calls (a controller's steps) *track* the last optimum
 (``tracking=True``, the default): Newton's method on the KKT conditions of its active
