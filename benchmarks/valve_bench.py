@@ -160,8 +160,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allocators", default=None,
                         help=f"comma-separated allocator names (default "
                              f"{','.join(v['allocators'])}; 'fixed' is wpi with W_fixed, the "
-                             "baseline of the change columns; nlp:ipopt takes about 2 ms a "
-                             "step, 2 minutes for 60 s)")
+                             "baseline of the change columns; nlp:ipopt tracks its optimum, "
+                             "about 35 us a step, 3 s for 60 s; dir about 1.5 ms a step)")
     add_scenario_arguments(parser, v, "plant error seeds")
     parser.add_argument("--duration", type=positive_float, default=v["duration_s"],
                         help=f"run length, s (default {v['duration_s']:g}; at least the "
