@@ -359,6 +359,13 @@ def plant_update(k, nominal, p, d, state):
     if (k.shape[0] != C_SIZE or nominal.shape[0] != C_SIZE or p.shape[0] != P_SIZE
             or d.shape[0] != D_SIZE or state.shape[0] != S_SIZE):
         return BAD_SHAPE
+    return _update(k, nominal, p, d, state)
+
+
+@njit(**_KW)
+def _update(k, nominal, p, d, state):
+    """:func:`plant_update` without the shape checks (also the end of the plant's step
+    in :func:`plant_advance` and :func:`loop_step`)."""
     closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
     if closure < 0.0:
         return closure
@@ -555,12 +562,7 @@ def plant_advance(k, nominal, p, d, state, tau, commands, has_commands):
         return STEP_BAD_SHAPE
     if _step(k, p, d, state, tau, 0, commands, has_commands) != 0:
         return STEP_SOLVE_FALLBACK
-    closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
-    if closure < 0.0:
-        return closure
-    _dynamics(k, d)
-    _measure(nominal, p, d, state)
-    return closure
+    return _update(k, nominal, p, d, state)
 
 
 @njit(**_KW)
@@ -704,10 +706,7 @@ def loop_step(constants, d, state, dc, work, record, tau, commands, alloc_time, 
         record[step, R_APPLIED + i] = state[S_APPLIED + i]
     if code != 0:
         return LOOP_SOLVE_FALLBACK
-    closure = _kinematics(k, d, state[S_Q], state[S_Q + 1], state[S_Q + 2], state[S_Q + 3])
-    if closure >= 0.0:
-        _dynamics(k, d)
-        _measure(nominal, p, d, state)
+    closure = _update(k, nominal, p, d, state)
     work[W_CLOSURE] = closure
     # plant_check's test (_check) against the next row's desired q_u.
     n = step + 1
