@@ -379,8 +379,8 @@ class Allocator(ABC):
         if demand_met(problem, least_residual, least):
             error = f"{self.name} claimed infeasible; the demand is reachable"
         elif self.tags.respects_bounds and problem.demand_policy == "least_residual" and \
-                np.linalg.norm(weights * (problem.A @ outcome.tau - problem.b)) \
-                > np.linalg.norm(weights * (problem.A @ least - problem.b)) * (1 + 1e-6) \
+                problem.weighted_residual(outcome.tau) \
+                > problem.weighted_residual(least) * (1 + 1e-6) \
                 + problem.demand_tolerance(least) * np.max(weights):
             error = f"{self.name} claimed infeasible without the least residual"
         else:

@@ -418,15 +418,10 @@ class NlpAllocator(Allocator):
             return tau_1, info_1
         retry, info_retry = self._run(built, problem, None, "least_residual",
                                       self._initial_commands())
-        if retry is not None and (tau_1 is None or self._weighted_residual(problem, retry)
-                                  < self._weighted_residual(problem, tau_1)):
+        if retry is not None and (tau_1 is None or problem.weighted_residual(retry)
+                                  < problem.weighted_residual(tau_1)):
             return retry, info_retry
         return tau_1, info_1
-
-    @staticmethod
-    def _weighted_residual(problem: AllocationProblem, tau: np.ndarray) -> float:
-        weights = 1.0 if problem.demand_weights is None else problem.demand_weights
-        return float(np.linalg.norm(weights * (problem.A @ tau - problem.b)))
 
     def _initial_commands(self) -> np.ndarray:
         return np.asarray(self.actuator_model.initial_commands(), dtype=float)

@@ -342,6 +342,13 @@ class AllocationProblem:
         """``max |A tau - b|``, the equality residual."""
         return float(np.abs(self.A.dot(tau) - self.b).max())
 
+    def weighted_residual(self, tau: np.ndarray) -> float:
+        """``||D (A tau - b)||_2``, ``D = diag(demand_weights)`` (ones by default): what
+        the ``least_residual`` policy minimises first."""
+        miss = self.A.dot(tau) - self.b
+        return float(np.linalg.norm(miss if self.demand_weights is None
+                                    else self.demand_weights * miss))
+
     def bound_violation(self, tau: np.ndarray) -> float:
         """How far ``tau`` leaves ``[lower, upper]``: 0 inside, else the largest excess."""
         return max(0.0, float(np.maximum(self.lower - tau, tau - self.upper).max()))
