@@ -208,6 +208,9 @@ class NlpAllocator(Allocator):
         self.tracking = bool(tracking)
         self.ipopt_options = solver_settings("ipopt") | ipopt_options
         self._built: dict[tuple[int, int], _Built] = {}
+        # The last least-cost solve's (x, p, bounds, lam_g), set by _run: what the
+        # polish and tracking start from.
+        self._solution: tuple | None = None
         self.reset()
         if ipopt_options:
             self._probe(ipopt_options)
@@ -390,7 +393,7 @@ class NlpAllocator(Allocator):
         tracking step, verified: IPOPT stops within its tolerances, and a relative
         demand tolerance with no floor, as at ``b = 0``, can be tighter); None when
         neither checks out. Starts tracking from it (with ``tracking``)."""
-        solution = getattr(self, "_solution", None)
+        solution = self._solution
         if solution is None or tau is None:
             return None
         tracker = None
