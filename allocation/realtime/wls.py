@@ -133,13 +133,21 @@ def _sub_problem(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, regularisati
     rhs[:m] = sqrt_gamma_wv * r
     x = np.zeros(A.shape[1])
     x[columns] = np.linalg.lstsq(stacked / scale, rhs, rcond=None)[0] / scale
-    # The multipliers from the sub-problem's stationarity, A_f^T y = W_f x_f, when the free
-    # columns determine them (rank m); else from the residual (QCAT's way).
-    if k >= m:
-        y, _, rank, _ = np.linalg.lstsq(A[:, columns].T, w[columns] * x[columns], rcond=None)
-        if rank == m:
-            return x, y
-    return x, (r - A.dot(x)) / regularisation
+    # The multipliers from the sub-problem's stationarity, A_f^T y = W_f x_f: they fix y
+    # on the range of A_f (all of it at rank m). Off that range y = gamma W_v^2 (r - A x)
+    # from the residual (QCAT's way), whose part there is N^T r for W_v = I (A x lies in
+    # the range): no cancellation. On the range the residual is mostly round-off (it is
+    # about 1 / gamma of r), and multipliers from it send the iterations round in
+    # circles releasing bounds whose multipliers only look wrong.
+    from_residual = (r - A.dot(x)) / regularisation
+    if k == 0:
+        return x, from_residual
+    free_columns = A[:, columns]
+    y, _, rank, _ = np.linalg.lstsq(free_columns.T, w[columns] * x[columns], rcond=None)
+    if rank == m:
+        return x, y
+    basis = np.linalg.svd(free_columns, full_matrices=True)[0][:, rank:]
+    return x, y + basis.dot(basis.T.dot(from_residual))
 
 
 def active_set(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma: float,
