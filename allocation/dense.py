@@ -1,6 +1,7 @@
 """Compiled helpers shared by the kernels of other files (numba): Cholesky's method, a
-result's measures, the start point of the iterative methods; and the freshness check
-those files need for them.
+result's measures, the start point of the iterative methods, the finiteness test of a
+step's problem; the freshness check those files need for them, and the loaded entry point
+of a kernel for Python callers.
 
 numba's disk cache keys a compiled function on its own file: a kernel that calls
 :func:`cholesky_in_place` keeps the code it was compiled with after this file changes.
@@ -29,7 +30,7 @@ from pathlib import Path
 from types import ModuleType
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 from numba.core.dispatcher import Dispatcher
 
 
@@ -119,6 +120,32 @@ def clipped_start(start: np.ndarray, lower: np.ndarray, upper: np.ndarray, i: in
     else:
         value = 0.0
     return min(max(value, lower[i]), upper[i])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def finite_pair(A: np.ndarray, b: np.ndarray) -> bool:
+    """Whether ``A`` (2-D) and ``b`` (1-D) hold no NaN and no inf: ``x * 0`` is 0 for a
+    finite ``x``, NaN otherwise (no overflow at any size, no warning)."""
+    total = 0.0
+    for value in A.ravel():
+        total += value * 0.0
+    for value in b:
+        total += value * 0.0
+    return total == 0.0
+
+
+def entry_point(dispatcher, *args):
+    """The compiled function behind the numba ``dispatcher`` for the types of ``args``
+    (compiled or loaded now by calling it on them): callable without numba's dispatch,
+    which resolves the arguments' types on every call (about half a microsecond for
+    seven read-only arrays, more than the solve of a small problem). The caller must
+    pass exactly those types (dtype, dimensions, layout); the dispatcher itself if numba
+    does not expose the entry point."""
+    dispatcher(*args)
+    try:
+        return dispatcher.overloads[tuple(typeof(arg) for arg in args)].entry_point
+    except (AttributeError, KeyError, TypeError):  # another numba: the safe way
+        return dispatcher
 
 
 def fingerprint(*modules: ModuleType) -> int:

@@ -22,9 +22,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from . import dense
 from .settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT
 
 _FLOAT64 = np.dtype(np.float64)  # native float64 (an identity test: cheaper than ==)
+_ndarray = np.ndarray
 
 
 def _as_float_array(value, name: str, ndim: int) -> np.ndarray:
@@ -158,6 +160,7 @@ class ActuatorSet:
                                  ("has_bounds", bool(np.isfinite(lower).any()
                                                      or np.isfinite(upper).any()))):
             object.__setattr__(self, attribute, value)
+        _load_kernels()  # here, with what a controller sets once: not in its first step
 
     def __setattr__(self, name, value):
         raise AttributeError(f"ActuatorSet is read-only (tried to set {name!r})")
@@ -221,8 +224,10 @@ class AllocationProblem:
         Naming the offending argument.
     """
 
-    __slots__ = ("A", "_bound_scale", "_demand_scale", "_has_bounds", "actuators", "b",
-                 "demand_policy", "demand_weights", "lower", "upper")
+    # Fields: A, b, actuators, lower, upper, demand_policy, demand_weights and the lazy
+    # caches _bound_scale, _has_bounds, _demand_scale. In the instance's __dict__, not
+    # __slots__: a controller's step (updated) copies its problem's dict in one C call,
+    # 0.3 us against 0.9 for ten slot stores, and attribute reads cost the same.
 
     def __init__(self, A, b, cost=None, lower=None, upper=None,
                  names: Sequence[str] | None = None, *,
@@ -252,32 +257,26 @@ class AllocationProblem:
         if b.shape != (m,):
             raise ValueError(f"b must have shape ({m},) to match A {A.shape}, got {b.shape}")
         _check_finite(A, b)
-        self._set(actuators, A, b, lower, upper)
         if demand_policy is _DEFAULT_POLICY and demand_weights is None:
             policy, weights = demand_policy, None  # the default: nothing to check
         else:
             policy, weights = _validated_policy(demand_policy, demand_weights, m)
-        _set_policy(self, policy)
-        _set_weights(self, weights)
+        self._set(actuators, A, b, lower, upper, policy, weights)
 
-    def _set(self, actuators: ActuatorSet, A: np.ndarray, b: np.ndarray, lower, upper) -> None:
-        _set_actuators(self, actuators)
-        _set_matrix(self, A)
-        _set_b(self, b)
+    def _set(self, actuators: ActuatorSet, A: np.ndarray, b: np.ndarray, lower, upper,
+             policy: str, weights: np.ndarray | None) -> None:
         if lower is None and upper is None:
-            _set_lower(self, actuators.lower)
-            _set_upper(self, actuators.upper)
-            _set_bound_scale(self, actuators.bound_scale)
-            _set_has_bounds(self, actuators.has_bounds)
+            lower, upper = actuators.lower, actuators.upper
+            bound_scale, has_bounds = actuators.bound_scale, actuators.has_bounds
         else:
             lower, upper = _validated_bounds(actuators.lower if lower is None else lower,
                                              actuators.upper if upper is None else upper,
                                              actuators.n)
-            _set_lower(self, lower)
-            _set_upper(self, upper)
-            _set_bound_scale(self, None)
-            _set_has_bounds(self, None)
-        _set_demand_scale(self, None)
+            bound_scale = has_bounds = None
+        self.__dict__.update(A=A, b=b, actuators=actuators, lower=lower, upper=upper,
+                             demand_policy=policy, demand_weights=weights,
+                             _bound_scale=bound_scale, _has_bounds=has_bounds,
+                             _demand_scale=None)
 
     def __setattr__(self, name, value):
         raise AttributeError(f"AllocationProblem is read-only (tried to set {name!r})")
@@ -398,6 +397,10 @@ class AllocationProblem:
         constructor. Bounds not given are this problem's. Raises ValueError naming the
         argument, as the constructor does.
         """
+        if (lower is None and upper is None and type(A) is _ndarray and type(b) is _ndarray
+                and A.dtype is _FLOAT64 and b.dtype is _FLOAT64
+                and A.shape == self.A.shape and b.shape == self.b.shape):
+            return self._with_demand_arrays(A.copy(), b.copy())  # a controller's step
         new_A = self.A if A is None else _as_float_array(A, "A", 2)
         new_b = self.b if b is None else _as_float_array(b, "b", 1)
         if new_A.shape != self.A.shape:
@@ -406,23 +409,33 @@ class AllocationProblem:
             raise ValueError(f"b must keep shape {self.b.shape}, got {new_b.shape}")
         if A is not None or b is not None:
             _check_finite(None if A is None else new_A, None if b is None else new_b)
-        problem = _new(AllocationProblem)
-        _set_policy(problem, self.demand_policy)
-        _set_weights(problem, self.demand_weights)
         if lower is None and upper is None:
             # This problem's bounds, validated already, with what is known of them.
-            _set_actuators(problem, self.actuators)
-            _set_matrix(problem, new_A)
-            _set_b(problem, new_b)
-            _set_lower(problem, self.lower)
-            _set_upper(problem, self.upper)
-            _set_bound_scale(problem, self._bound_scale)
-            _set_has_bounds(problem, self._has_bounds)
-            _set_demand_scale(problem, None)
-        else:
-            problem._set(self.actuators, new_A, new_b,
+            return self._with(new_A, new_b)
+        problem = _new(AllocationProblem)
+        problem._set(self.actuators, new_A, new_b,
                          self.lower if lower is None else lower,
-                         self.upper if upper is None else upper)
+                         self.upper if upper is None else upper,
+                         self.demand_policy, self.demand_weights)
+        return problem
+
+    def _with_demand_arrays(self, A: np.ndarray, b: np.ndarray) -> AllocationProblem:
+        """:meth:`updated` with a new ``A`` and ``b`` only, given as fresh C-ordered
+        float64 copies of this problem's shapes (nothing else holds them): the per-step
+        case (about 2 us against 4 through the general path)."""
+        A.setflags(write=False)
+        b.setflags(write=False)
+        if not _finite_pair(A, b):  # compiled: 0.2 us against 1.2 for two BLAS dots
+            _check_finite(A, b)  # raises, naming the array
+        return self._with(A, b)
+
+    def _with(self, A: np.ndarray, b: np.ndarray) -> AllocationProblem:
+        """This problem with ``A`` and ``b`` (validated, read-only) in place of its own;
+        the rest shared, and what is known of its bounds kept."""
+        problem = _new(AllocationProblem)
+        fields = problem.__dict__
+        fields.update(self.__dict__)
+        fields["A"], fields["b"], fields["_demand_scale"] = A, b, None
         return problem
 
     def with_policy(self, demand_policy: str = "least_residual",
@@ -438,16 +451,7 @@ class AllocationProblem:
         return f"AllocationProblem(m={self.m}, n={self.n})"
 
 
-# The slots of AllocationProblem set directly (its __setattr__ refuses, by design; this
-# is what object.__setattr__ does, without looking the slot up by name every time).
 _new = object.__new__
-_SLOTS = AllocationProblem.__dict__
-_set_matrix, _set_b, _set_actuators = _SLOTS["A"].__set__, _SLOTS["b"].__set__, \
-    _SLOTS["actuators"].__set__
-_set_lower, _set_upper = _SLOTS["lower"].__set__, _SLOTS["upper"].__set__
-_set_bound_scale, _set_has_bounds, _set_demand_scale = _SLOTS["_bound_scale"].__set__, \
-    _SLOTS["_has_bounds"].__set__, _SLOTS["_demand_scale"].__set__
-_set_policy, _set_weights = _SLOTS["demand_policy"].__set__, _SLOTS["demand_weights"].__set__
 
 #: What an unreachable demand gives up (see :class:`AllocationProblem`).
 DEMAND_POLICIES = ("least_residual", "direction")
@@ -491,6 +495,18 @@ def _scaled_sum(array: np.ndarray) -> float:
 
 
 _TINY: dict[int, np.ndarray] = {}
+
+
+_finite_pair = None  # dense.finite_pair, loaded: (A, b) of a step, C-ordered float64
+
+
+def _load_kernels() -> None:
+    global _finite_pair
+    if _finite_pair is None:
+        A, b = np.zeros((1, 1)), np.zeros(1)
+        A.setflags(write=False)
+        b.setflags(write=False)
+        _finite_pair = dense.entry_point(dense.finite_pair, A, b)
 
 
 def _check_finite(A: np.ndarray | None, b: np.ndarray | None) -> None:

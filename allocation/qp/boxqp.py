@@ -682,22 +682,6 @@ def solve_certified(A: np.ndarray, b: np.ndarray, cost: np.ndarray, lower: np.nd
     return CONVERGED, iterations, residual, tolerance, objective
 
 
-def entry_point(dispatcher, *args):
-    """The compiled function behind the numba ``dispatcher`` for the types of ``args``
-    (compiled or loaded now by calling it on them): callable without numba's dispatch,
-    which resolves the arguments' types on every call (about half a microsecond for
-    seven read-only arrays, more than the solve of a small problem). The caller must
-    pass exactly those types (dtype, dimensions, layout); the dispatcher itself if numba
-    does not expose the entry point."""
-    from numba import typeof
-
-    dispatcher(*args)
-    try:
-        return dispatcher.overloads[tuple(typeof(arg) for arg in args)].entry_point
-    except (AttributeError, KeyError, TypeError):  # another numba: the safe way
-        return dispatcher
-
-
 # -- stage one: the bounded least squares -----------------------------------------------
 
 

@@ -28,6 +28,7 @@ import daqp
 import numpy as np
 
 from ..base import NUMERICAL_ERRORS, Allocator, AllocatorTags, Outcome
+from ..dense import entry_point
 from ..problem import AllocationProblem
 from ..result import Allocation, Status, make_allocation
 from ..settings import RESIDUAL_TOL, TIE_BREAK_WEIGHT, solver_settings
@@ -37,7 +38,6 @@ from .boxqp import (
     SOLVED,
     compile_kernels,
     ensure_fresh,
-    entry_point,
     least_residual_two_stage,
     solve_certified,
 )
