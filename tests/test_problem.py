@@ -178,3 +178,46 @@ def test_finite_checks_take_any_finite_size_without_a_warning_and_name_the_bad_a
     with pytest.raises(ValueError, match="warm_start must be a numeric array"):
         make_allocator("wpi").allocate(huge, warm_start=["x"] * 12)
     assert all_finite(np.full(7, 5e-324)) and all_finite(np.zeros(3))
+
+
+def test_a_controllers_step_is_checked_and_made_as_the_constructor_makes_it():
+    """updated(A, b) with float64 arrays of the problem's shapes (the per-step case,
+    compiled finiteness test): the same problem as the constructor's, C-ordered read-only
+    copies, every NaN or inf found in either array at any position, the array named."""
+    from allocation import problem as module
+
+    rng = np.random.default_rng(5)
+    actuators = ActuatorSet(rng.uniform(0.0, 2.0, 7), -np.ones(7), np.ones(7))
+    first = actuators.problem(rng.normal(size=(3, 7)), rng.normal(size=3))
+    assert first.demand_scale > 0  # a cache of b's scale: the next step must not keep it
+    for scale in (1e-300, 1.0, 1e300):
+        A_in = np.asfortranarray(scale * rng.normal(size=(3, 7)))  # e.g. Gamma.T
+        b_in = scale * rng.normal(size=3)
+        step = first.updated(A_in, b_in)
+        reference = actuators.problem(A_in, b_in)
+        for name in ("A", "b", "lower", "upper", "demand_policy", "demand_weights"):
+            np.testing.assert_array_equal(getattr(step, name), getattr(reference, name))
+        assert step.A.flags.c_contiguous and not step.A.flags.writeable
+        assert not step.b.flags.writeable and step.A is not A_in and step.b is not b_in
+        assert step.demand_scale == reference.demand_scale == float(np.abs(b_in).max())
+        assert step.bound_scale == reference.bound_scale and step.has_bounds
+        A_in[0, 0] = b_in[0] = 7.0  # the caller's arrays are the caller's
+        assert step.A[0, 0] != 7.0 and step.b[0] != 7.0
+    for bad in (np.nan, np.inf, -np.inf):
+        for position in range(21):
+            A_bad = rng.normal(size=(3, 7))
+            A_bad.flat[position] = bad
+            assert not module._finite_pair(A_bad, np.ones(3))
+            with pytest.raises(ValueError, match="A must be finite"):
+                first.updated(A_bad, np.ones(3))
+        for position in range(3):
+            b_bad = np.ones(3)
+            b_bad[position] = bad
+            with pytest.raises(ValueError, match="b must be finite"):
+                first.updated(np.ones((3, 7)), b_bad)
+    assert module._finite_pair(np.full((3, 7), 1.7e308), np.full(3, -1.7e308))
+    assert module._finite_pair(np.full((3, 7), 5e-324), np.zeros(3))
+    with pytest.raises(ValueError, match=r"A must keep shape \(3, 7\)"):
+        first.updated(np.ones((7, 3)), np.ones(3))
+    with pytest.raises(ValueError, match=r"b must keep shape \(3,\)"):
+        first.updated(np.ones((3, 7)), np.ones(4))
