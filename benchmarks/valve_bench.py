@@ -116,6 +116,23 @@ def warm_up(names: Sequence[str]) -> None:
             continue
 
 
+def warm_up_runs(plan: tuple[Sequence[str], Sequence[tuple[str | None, dict[str, Any], float]]]
+                 ) -> None:
+    """The valve sweep's warm-up: :func:`warm_up` on the allocators of ``plan[0]``, then
+    the desired path of every (parameter file, overrides, duration) of ``plan[1]``
+    computed and kept (:func:`models.prepare_simulation`): the runs share it, and
+    whichever ran first would otherwise pay for all. Errors are the tasks' to report."""
+    from models import load_params, prepare_simulation
+
+    names, runs = plan
+    warm_up(names)
+    for params, overrides, duration in runs:
+        try:
+            prepare_simulation(duration=duration, params=load_params(params, overrides))
+        except Exception:  # the task that runs it reports the error
+            continue
+
+
 def valve_task(task: ValveTask) -> dict[str, Any]:
     """Run one valve turn (a sweep task).
 
@@ -187,6 +204,19 @@ def valve_tasks(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[
         tasks += [ValveTask(scenario, seed, name, scenario_params, params, duration,
                             search_period, plot_every) for seed in seeds for name in names]
     return tasks
+
+
+def valve_warm_plan(tasks: Sequence[ValveTask]
+                    ) -> tuple[tuple[str, ...], list[tuple[str | None, dict[str, Any], float]]]:
+    """:func:`warm_up_runs`'s argument: the sweep's allocators, and its distinct
+    (parameter file, overrides, duration), in task order."""
+    names = tuple(dict.fromkeys(task.allocator for task in tasks))
+    runs: list[tuple[str | None, dict[str, Any], float]] = []
+    for task in tasks:
+        run = (task.params, task.overrides, task.duration)
+        if run not in runs:
+            runs.append(run)
+    return names, runs
 
 
 def check_fault(params: str | None, overrides: dict[str, Any], duration: float,
@@ -504,7 +534,7 @@ def run_valve(names: Sequence[str], scenarios: Sequence[str], seeds: Sequence[in
     load = load_average()
     sweep = run_sweep(valve_task, tasks, workers=workers, scheduler=scheduler,
                       description="valve runs", progress=progress, cost=valve_cost,
-                      warm=(warm_up, tuple(dict.fromkeys(task.allocator for task in tasks))))
+                      warm=(warm_up_runs, valve_warm_plan(tasks)))
     results = sweep.results
     report, series = summarize_valve(tasks, results)
     # Every further scenario's tables (first seed) as the first one's: the fault and

@@ -220,6 +220,20 @@ def _desired_trajectory(model: UvmsModel, duration: float, dt: float) -> Desired
     return trajectory
 
 
+def prepare_simulation(*, duration: float = 60.0, params: ParamsLike = None,
+                       overrides: Mapping[str, Any] | None = None,
+                       turn_deg: float | None = None) -> None:
+    """Compute what :func:`simulate` would compute first for these arguments and keeps
+    for the process: the desired path (about 12-20 ms for 60 s; runs that differ only in
+    allocator and seed share it). A sweep's warm-up calls it, so that no run's wall time
+    holds the whole sweep's path and every run's is its own. Raises as :func:`simulate`
+    for bad parameters or a duration shorter than the turn."""
+    p = run_params(params, overrides, turn_deg)
+    _check_duration(p, duration)
+    _desired_trajectory(UvmsModel.from_params(p), float(duration),
+                        float(p["simulation.plant_step"]))
+
+
 def simulate(allocator: str | Allocator, *, duration: float = 60.0, seed: int = 0,
              params: ParamsLike = None, overrides: Mapping[str, Any] | None = None,
              turn_deg: float | None = None, search_period: float | None = None,

@@ -192,3 +192,30 @@ def test_snapshot_reference_runs_in_one_part_when_no_allocator_is_exact():
     result = split.join([function(part) for function, part in split.parts])
     assert len(result["reference"]["objective"]) == len(result["times"]) == 4
     assert list(result["allocators"]) == ["fixed", "wls"]
+
+
+def test_the_valve_warm_up_computes_each_runs_path_once_and_no_run_recomputes_it(
+        monkeypatch):
+    """A sweep's runs share their desired path: the warm-up computes it (once per
+    parameter set and duration), so that no run's wall time holds it."""
+    import models
+    from benchmarks.valve_bench import valve_task, valve_tasks, valve_warm_plan, warm_up_runs
+    from models import simulation
+
+    tasks = valve_tasks(["fixed", "wpi"], ["paper", "clean"], [0, 1], duration=5.0,
+                        overrides=[("trajectory.turn_deg", 10.0)])
+    names, runs = valve_warm_plan(tasks)
+    assert names == ("fixed", "wpi") and len(runs) == 2  # two scenarios, one duration
+    computed = []
+    original = simulation.desired_trajectory
+    monkeypatch.setattr(simulation, "_TRAJECTORIES", {})
+    monkeypatch.setattr(simulation, "desired_trajectory",
+                        lambda *args: computed.append(args) or original(*args))
+    warm_up_runs((names, runs))
+    assert len(computed) == 1  # "clean" changes the plant, not the geometry or the path
+    for task in tasks:
+        valve_task(task)
+    assert len(computed) == 1  # every run found its path computed
+    with pytest.raises(models.ModelError, match="shorter than the valve turn"):
+        models.prepare_simulation(duration=1.0)
+    warm_up_runs((names, [(None, {}, 1.0)]))  # a bad run: the task reports it, not the warm-up
