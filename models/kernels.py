@@ -246,22 +246,46 @@ def _kinematics(k, d, x, y, psi, qV):
 
 @njit(**_KW)
 def _dynamics(k, d):
-    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components."""
+    """M_u = K^T diag(m) K and D_u = K^T diag(b) K over the 22 twist components.
+
+    Row by row: each twist row's four scaled entries once, added to the ten entries of
+    each upper triangle (every entry's sum over the rows in row order, as a sum entry
+    by entry takes it: the same floating-point result, with half the products)."""
+    for i in range(16):
+        d[D_M + i] = 0.0
+        d[D_D + i] = 0.0
+    for row in range(22):
+        ms = k[C_MASS_SQRT + row]
+        ds = k[C_DRAG_SQRT + row]
+        base = D_K + 4 * row
+        m0, m1 = d[base] * ms, d[base + 1] * ms
+        m2, m3 = d[base + 2] * ms, d[base + 3] * ms
+        b0, b1 = d[base] * ds, d[base + 1] * ds
+        b2, b3 = d[base + 2] * ds, d[base + 3] * ds
+        d[D_M] += m0 * m0
+        d[D_M + 1] += m0 * m1
+        d[D_M + 2] += m0 * m2
+        d[D_M + 3] += m0 * m3
+        d[D_M + 5] += m1 * m1
+        d[D_M + 6] += m1 * m2
+        d[D_M + 7] += m1 * m3
+        d[D_M + 10] += m2 * m2
+        d[D_M + 11] += m2 * m3
+        d[D_M + 15] += m3 * m3
+        d[D_D] += b0 * b0
+        d[D_D + 1] += b0 * b1
+        d[D_D + 2] += b0 * b2
+        d[D_D + 3] += b0 * b3
+        d[D_D + 5] += b1 * b1
+        d[D_D + 6] += b1 * b2
+        d[D_D + 7] += b1 * b3
+        d[D_D + 10] += b2 * b2
+        d[D_D + 11] += b2 * b3
+        d[D_D + 15] += b3 * b3
     for i in range(4):
-        for j in range(i, 4):
-            m = 0.0
-            b = 0.0
-            for row in range(22):
-                ki = d[D_K + 4 * row + i]
-                kj = d[D_K + 4 * row + j]
-                ms = k[C_MASS_SQRT + row]
-                ds = k[C_DRAG_SQRT + row]
-                m += (ki * ms) * (kj * ms)
-                b += (ki * ds) * (kj * ds)
-            d[D_M + 4 * i + j] = m
-            d[D_M + 4 * j + i] = m
-            d[D_D + 4 * i + j] = b
-            d[D_D + 4 * j + i] = b
+        for j in range(i + 1, 4):
+            d[D_M + 4 * j + i] = d[D_M + 4 * i + j]
+            d[D_D + 4 * j + i] = d[D_D + 4 * i + j]
 
 
 @njit(**_KW)

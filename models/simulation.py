@@ -532,25 +532,28 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
         ``sum_k sum_rows |b - A tau| dt`` (N s and N m s summed over the four rows of
         ``u``: x, y, psi, qV), how much and how long the demand went unmet.
     """
+    # Reductions without temporaries of the series' size where one will do (the series
+    # are strided views of the run's record; a temporary of several MB costs page faults).
     tau = result.tau
     joints = tau[:, JOINT_SLICE]
     error = result.valve_error_deg
     searched = result.alloc_time[result.searched]
     measured_error = result.valve_measured_deg - np.degrees(result.q_u_desired[:, 3])
     unmet = result.unmet
+    max_abs_tau = np.array([_max_abs(column) for column in tau.T])  # 1.4 ms, not 2.6-6.5
     return {
         "allocator": result.allocator,
-        "max_abs_tau": {name: float(v) for name, v in zip(ACTUATOR_NAMES, np.abs(tau).max(axis=0),
+        "max_abs_tau": {name: float(v) for name, v in zip(ACTUATOR_NAMES, max_abs_tau,
                                                           strict=True)},
-        "max_abs_joint_tau": float(np.abs(joints).max()),
-        "max_abs_thrust_N": float(np.abs(result.thruster_commands[:, :4]).max()),
+        "max_abs_joint_tau": float(max_abs_tau[JOINT_SLICE].max()),
+        "max_abs_thrust_N": float(_max_abs(result.thruster_commands[:, :4])),
         "final_valve_error_deg": float(error[-1]),
         "final_valve_measured_error_deg": float(measured_error[-1]),
-        "max_valve_error_deg": float(np.abs(error).max()),
-        "rms_valve_error_deg": float(np.sqrt(np.mean(error**2))),
+        "max_valve_error_deg": float(_max_abs(error)),
+        "rms_valve_error_deg": float(np.sqrt(error.dot(error) / error.size)),
         "max_constraint_violation": float(result.constraint_violation.max()),
-        "joint_torque_sq_sum": float(np.sum(joints**2) * dt),
-        "vehicle_force_sq_sum": float(np.sum(tau[:, :2] ** 2) * dt),
+        "joint_torque_sq_sum": float(_sum_of_squares(joints) * dt),
+        "vehicle_force_sq_sum": float(_sum_of_squares(tau[:, :2]) * dt),
         "alloc_time_median_s": float(np.median(result.alloc_time)),
         "alloc_time_search_median_s": float(np.median(searched)) if searched.size else 0.0,
         "alloc_time_max_s": float(result.alloc_time.max()),
@@ -561,11 +564,19 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
         "failed_allocations": int(result.status_counts["failed"]
                                   + result.status_counts["infeasible"]
                                   + result.status_counts["saturated"]),
-        "max_unmet": float(np.abs(unmet).max()) if unmet is not None else float("nan"),
+        "max_unmet": float(_max_abs(unmet)) if unmet is not None else float("nan"),
         "unmet_integral": (float(np.abs(unmet).sum() * dt) if unmet is not None
                            else float("nan")),
         "n_steps": int(result.time.size),
     }
+
+
+def _max_abs(series: np.ndarray) -> float:
+    return max(float(series.max()), -float(series.min()))
+
+
+def _sum_of_squares(series: np.ndarray) -> float:
+    return float(np.einsum("ij,ij->", series, series))
 
 
 @dataclass(frozen=True, eq=False)
