@@ -165,7 +165,8 @@ def valve_task(task: ValveTask) -> dict[str, Any]:
         "weights_max": weights.max(axis=0).tolist() if has_weights else None,
         "max_abs_thruster_N": np.abs(result.thruster_commands[:, :4]).max(axis=0).tolist(),
         "series": {"time": result.time[keep], "valve_error_deg": result.valve_error_deg[keep],
-                   "tau": result.tau[keep],
+                   # A copy: a view would keep the run's whole record (36 MB for 60 s).
+                   "tau": result.tau[keep].copy(),
                    "weights": weights[keep] if has_weights else None},
         **task_times(start),
     }
