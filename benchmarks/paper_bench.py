@@ -26,14 +26,24 @@ from .options import (
 )
 from .realtime_table import print_realtime
 from .snapshots_bench import (
+    REFERENCE,
     print_snapshots,
+    record_cost,
     snapshot_task,
     snapshot_tasks,
     snapshots_header,
     summarize_snapshots,
 )
 from .sweep import call, run_tasks
-from .valve_bench import print_valve, summarize_valve, valve_task, valve_tasks
+from .valve_bench import (
+    print_valve,
+    summarize_valve,
+    valve_cost,
+    valve_task,
+    valve_tasks,
+    valve_warm_plan,
+    warm_up_runs,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -72,11 +82,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     snapshots = snapshot_tasks(snapshot_names, scenarios, [args.seed], count=args.count,
                                repeat=s["repeat"], duration=None,
                                params=args.params, overrides=args.overrides)
-    # The valve runs are the long tasks: submitted first, they start first.
+    # Longest first; the warm-up (before the workers fork) makes every allocator of both
+    # parts once and computes the valve runs' path, so that no task pays for them.
+    valve_names, runs = valve_warm_plan(valve)
+    warm_names = tuple(dict.fromkeys([*valve_names, "fixed", *snapshot_names, REFERENCE]))
     results = run_tasks(call, [*((valve_task, t) for t in valve),
                                *((snapshot_task, t) for t in snapshots)],
                         workers=args.workers, scheduler=args.scheduler,
-                        description="valve runs and snapshots", progress=args.progress)
+                        description="valve runs and snapshots", progress=args.progress,
+                        cost=task_cost, warm=(warm_up_runs, (warm_names, runs)))
     valve_report, series = summarize_valve(valve, results[:len(valve)])
     snapshots_report = summarize_snapshots(snapshots, results[len(valve):],
                                            budget_s=budget["allocation_s"],
@@ -95,3 +109,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for path in valve_report.get("plots", []):
         print(f"wrote {path}")
     return {"valve": valve_report, "snapshots": snapshots_report, "realtime": realtime}
+
+
+def task_cost(pair: tuple[Any, Any]) -> float:
+    """A task's estimated CPU time (s), valve run or snapshot task (the sweep starts the
+    longest first)."""
+    function, task = pair
+    return valve_cost(task) if function is valve_task else record_cost(task)

@@ -54,6 +54,7 @@ from .options import (
 from .study_draws import Draw, draw_robot, features, load_ranges, study_settings
 from .study_stats import JOINTS, evaluate, make_claims, sensitivities
 from .sweep import run_tasks
+from .valve_bench import warm_up
 
 TIMING_KEYS = ("wall_time_s", "allocator_time_s", "alloc_time_median_s",
                "alloc_time_search_median_s", "alloc_time_max_s")
@@ -271,7 +272,8 @@ def run_study(names: Sequence[str], scenarios: Sequence[str], *, runs: int, seed
     load = _load_average()
     tasks = study_tasks(draws, names, params=params, duration=duration)
     results = run_tasks(study_task, tasks, workers=workers, scheduler=scheduler,
-                        description="study runs", progress=progress)
+                        description="study runs", progress=progress,
+                        warm=(warm_up, tuple(names)))
     ran = perf_counter()
     report: dict[str, Any] = {
         "study": {"runs": runs, "seed": seed, "allocators": list(names),

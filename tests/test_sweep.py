@@ -219,3 +219,40 @@ def test_the_valve_warm_up_computes_each_runs_path_once_and_no_run_recomputes_it
     with pytest.raises(models.ModelError, match="shorter than the valve turn"):
         models.prepare_simulation(duration=1.0)
     warm_up_runs((names, [(None, {}, 1.0)]))  # a bad run: the task reports it, not the warm-up
+
+
+def test_the_main_job_warms_up_every_allocator_and_the_path_and_starts_the_longest_first(
+        monkeypatch):
+    """``uvms-bench``'s one sweep (valve runs and snapshots): a warm-up that makes every
+    allocator of both parts and computes the valve path (before it, the first run of
+    each allocator paid for loading it: 0.2 s of qp's 60 s run), tasks costed."""
+    import argparse
+
+    from benchmarks import paper_bench
+    from benchmarks.snapshots_bench import record_cost
+    from benchmarks.valve_bench import valve_cost, valve_task
+
+    seen = {}
+
+    class CapturedError(Exception):
+        pass
+
+    def capture(function, tasks, **options):
+        seen.update(tasks=tasks, **options)
+        raise CapturedError
+
+    monkeypatch.setattr(paper_bench, "run_tasks", capture)
+    parser = argparse.ArgumentParser()
+    paper_bench.add_arguments(parser)
+    args = parser.parse_args(["--allocators", "fixed,qp", "--snapshot-allocators", "wpi,cgi"])
+    with pytest.raises(CapturedError):
+        paper_bench.run(args)
+    warm, (names, runs) = seen["warm"]
+    assert warm.__name__ == "warm_up_runs"
+    assert set(names) == {"fixed", "qp", "wpi", "cgi"} and len(runs) == 1
+    assert runs[0][2] == args.duration
+    costs = [seen["cost"](pair) for pair in seen["tasks"]]
+    for pair, cost in zip(seen["tasks"], costs, strict=True):
+        function, task = pair
+        assert cost == (valve_cost(task) if function is valve_task else record_cost(task))
+    assert min(costs[:2]) > max(costs[2:])  # the 60 s runs first
