@@ -24,6 +24,7 @@ import copy
 import math
 import os
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from time import perf_counter
 from typing import Any, NamedTuple
@@ -46,6 +47,9 @@ NUMERICAL_ERRORS = (np.linalg.LinAlgError, ArithmeticError, RuntimeError, Memory
 #: Subclasses of those that are programming errors all the same (numpy never raises
 #: ZeroDivisionError; NotImplementedError and RecursionError are bugs).
 _BUGS = (NotImplementedError, RecursionError, ZeroDivisionError)
+#: Allocations of a controller's first problem that :meth:`Allocator.prepare_for` makes
+#: and discards, so that the first real one runs warm.
+PREPARE_REHEARSALS = 3
 
 
 def is_numerical_failure(exc: BaseException) -> bool:
@@ -401,13 +405,19 @@ class Allocator(ABC):
 
             compile_kernels()  # the recovery paths' kernels too, not only the fast path's
         problem = warm_up_problem(self._warm_up_actuators())
-        # The allocator's state afterwards is what it was before (the previous commands
-        # of a rate limit, a search's last weights): only libraries and kernels stay.
+        # Reachable, then not (the recovery's kernels too).
+        self._rehearse([problem, problem.with_demand([10.0, -10.0])])
+
+    def _rehearse(self, problems: Sequence[AllocationProblem]) -> None:
+        """Allocate each of ``problems``, results discarded, and restore this allocator's
+        state afterwards (the previous commands of a rate limit, a search's last
+        weights): only what was loaded, compiled or touched stays. A failure is left for
+        the real calls to report."""
         state = {key: copy.copy(value) if isinstance(value, dict | list) else value
                  for key, value in vars(self).items()}
-        for demand in (problem.b, [10.0, -10.0]):  # reachable, then not (the recovery's too)
+        for problem in problems:
             try:
-                self.allocate(problem.with_demand(demand))
+                self.allocate(problem)
             except (ValueError, *NUMERICAL_ERRORS):
                 pass
         vars(self).clear()
@@ -419,14 +429,21 @@ class Allocator(ABC):
         step costs what the others do; what :meth:`allocate` returns afterwards is what
         it would have returned (state that shapes results, such as previous commands or
         a search's weights, is not changed). A controller calls it with its first
-        problem before its loop. Nothing to do here; ``nlp:ipopt`` with a model builds
-        and solves (:meth:`allocation.nlp.NlpAllocator.prepare_for`).
+        problem before its loop. Here: :data:`PREPARE_REHEARSALS` allocations of
+        ``problem``, discarded, the state restored (as :meth:`warm_up`'s); ``nlp:ipopt``
+        with a model builds and solves (:meth:`allocation.nlp.NlpAllocator.prepare_for`).
 
         Raises
         ------
         ValueError
             As :meth:`allocate`, for a problem this allocator cannot take.
         """
+        self._check_preparable(problem)
+        # The first calls on a problem of the loop's own kind run on cold caches and
+        # unspecialised bytecode (qp: 27-35 us, then 12-16, 7-9, 5): rehearsed here.
+        self._rehearse([problem] * PREPARE_REHEARSALS)
+
+    def _check_preparable(self, problem: AllocationProblem) -> None:
         _check_call(problem, None)
         self._validate(problem)
 

@@ -233,7 +233,7 @@ class NlpAllocator(Allocator):
         ``problem`` with IPOPT and keep its optimum to track: the next :meth:`allocate`
         of a nearby problem is then a Newton step (:mod:`allocation.nlp_newton`). The
         previous commands (rate limits) stay as they were."""
-        super().prepare_for(problem)
+        self._check_preparable(problem)  # no rehearsal: each would be an IPOPT solve
         self._built_for(problem)
         if self.actuator_model is None or not self.tracking:
             return

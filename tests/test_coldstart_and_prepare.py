@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from allocation import available_allocators, make_allocator
-from allocation.base import warm_up_problem
+from allocation.base import PREPARE_REHEARSALS, warm_up_problem
 from benchmarks.cli import main
 from models import ThrusterActuatorModel, load_params, operating_point
 from models.paper import make_paper_allocator
@@ -102,3 +102,33 @@ def test_coldstart_bad_input_is_one_line_exit_2(capsys, argv, message):
     assert main(argv) == 2
     _, err = capsys.readouterr()
     assert message in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("name", [*available_allocators(), "paper-taguchi"])
+def test_prepare_for_rehearses_the_first_problem_and_changes_no_result(name):
+    """``prepare_for`` allocates the first problem a few times (warm caches and
+    bytecode for the first real call) and restores the allocator's state: the calls that
+    follow return bit for bit what an unprepared allocator returns, stateful allocators
+    (the working set of ``wls``, the weights ``taguchi`` searches from) included."""
+    from benchmarks.problems import uvms_like_problems
+
+    def make():
+        return make_paper_allocator("taguchi") if name == "paper-taguchi" \
+            else make_allocator(name)
+
+    problems = uvms_like_problems(4, 3)
+    prepared, plain = make(), make()
+    calls = []
+    real_allocate = prepared.allocate
+    prepared.allocate = lambda *args, **kw: calls.append(args) or real_allocate(*args, **kw)
+    prepared.prepare_for(problems[0])
+    del prepared.allocate
+    # nlp:ipopt builds its NLP instead (each rehearsal would be an IPOPT solve).
+    expected = 0 if name.startswith("nlp:") else PREPARE_REHEARSALS
+    assert len(calls) == expected and all(c[0] is problems[0] for c in calls)
+    previous = None
+    for problem in problems:
+        ours, theirs = prepared.allocate(problem, previous), plain.allocate(problem, previous)
+        assert ours.status is theirs.status, (ours.info, theirs.info)
+        np.testing.assert_array_equal(ours.tau, theirs.tau)
+        previous = theirs.tau
