@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from .base import SolverFailure, norms
 from .problem import AllocationProblem
@@ -150,6 +149,8 @@ def solve_lp(c, A_eq, b_eq, bounds, what: str):
     (``(k, 2)``, infinite allowed) at :data:`HIGHS_OPTIONS`; raises :class:`Unattainable`
     when HiGHS finds it infeasible, :class:`SolverFailure` (HiGHS's status and message)
     on any other failure; ``what`` opens the message."""
+    from scipy.optimize import linprog  # on use (Allocator.warm_up loads it)
+
     result = linprog(c, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs",
                      options=HIGHS_OPTIONS)
     if result.status == 2:

@@ -16,6 +16,12 @@ or :func:`set_strict`): exceptions inside ``_solve`` that are not solver or nume
 failures (a ``TypeError``, ``IndexError``, ``KeyError``, ... : a bug) are re-raised
 instead of becoming FAILED. The tests run in strict mode; production keeps the
 catch-all, so that a controller always gets a finite ``tau``.
+
+``scipy.optimize`` (the least-residual fallback's ``lsq_linear``, the certificates', the
+LPs of :mod:`allocation.attainable`) is imported where it is used, and by
+:meth:`Allocator.warm_up`: importing ``allocation`` does not pay its 0.2-0.5 s (the
+command line's errors come at once), and an allocator made by
+:func:`~allocation.registry.make_allocator` never pays it in a call.
 """
 
 from __future__ import annotations
@@ -30,7 +36,6 @@ from time import perf_counter
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from .problem import AllocationProblem, all_finite
 from .result import Allocation, Status, make_allocation
@@ -183,6 +188,8 @@ def bounded_least_squares(problem: AllocationProblem) -> np.ndarray:
         tau[free] = np.linalg.lstsq(columns, demand, rcond=None)[0] / scale
         return tau
     low, high = lower[free] * scale, upper[free] * scale
+    from scipy.optimize import lsq_linear  # on use: loaded by warm_up (module docs)
+
     result = lsq_linear(columns, demand, bounds=(low, high), method="bvls", tol=1e-14,
                         lsq_solver="exact", max_iter=50 * int(free.sum()))
     x = np.clip(result.x, low, high)
@@ -404,6 +411,8 @@ class Allocator(ABC):
             from .qp.certificate import compile_kernels  # allocation.qp imports this module
 
             compile_kernels()  # the recovery paths' kernels too, not only the fast path's
+        import scipy.optimize  # noqa: F401 (the fallbacks' and certificates': loaded here)
+
         problem = warm_up_problem(self._warm_up_actuators())
         # Reachable, then not (the recovery's kernels too).
         self._rehearse([problem, problem.with_demand([10.0, -10.0])])

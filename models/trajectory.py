@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from . import kernels
 from .errors import ConfigurationError, ModelError
@@ -174,6 +173,8 @@ def desired_trajectory(model: UvmsModel, duration: float, dt: float) -> DesiredT
     t0 = 0.5 * (duration - motion)
     valve, path = minimum_norm_path(model, np.array([0.0, 0.0, 0.0, start]), turn,
                                     int(p["trajectory.path_steps"]))
+    from scipy.interpolate import CubicSpline  # here: the CLI's error paths never need it
+
     spline = CubicSpline(valve, path[:, :3], axis=0)
     angle, velocity, acceleration = valve_profile(time, start, turn, speed, ramp, t0)
     angle = np.clip(angle, valve[0], valve[-1])

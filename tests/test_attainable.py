@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.optimize
 from scipy.optimize import OptimizeResult, lsq_linear
 
-import allocation.attainable as attainable
 from allocation import AllocationProblem, SolverFailure
 from allocation.attainable import Unattainable, demand_scale
 from allocation.testing.families import ALL_FAMILIES, cases, draw_case
@@ -160,7 +160,7 @@ def test_highs_failure_raises_solver_failure_with_its_message(monkeypatch):
     def failing(*args, **kwargs):
         return OptimizeResult(status=4, message="Numerical difficulties encountered", x=None)
 
-    monkeypatch.setattr(attainable, "linprog", failing)
+    monkeypatch.setattr(scipy.optimize, "linprog", failing)  # imported where it is used
     problem = AllocationProblem([[1.0, 2.0]], [9.0], [1.0, 1.0], [-1.0, -1.0], [1.0, 1.0])
     with pytest.raises(SolverFailure, match="Numerical difficulties") as error:
         demand_scale(problem)

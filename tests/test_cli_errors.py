@@ -2,9 +2,10 @@
 
 Every case must print one line on stderr that names the option (or lists the
 commands), nothing on stdout, no traceback, exit with code 2, and do so within a
-second: the wall time, or when the machine is busy with other work the child's own
-CPU time (user + sys, which the load does not inflate; either under 1 s passes), best
-of up to three runs. The children run with one BLAS thread: OpenBLAS's idle pool spins
+second, or on a machine whose imports alone take longer within 0.3 s of them (timed in
+the same run): the wall time, or when the machine is busy with other work the child's
+own CPU time (user + sys, which the load does not inflate; either passes), best of up
+to three runs. The children run with one BLAS thread: OpenBLAS's idle pool spins
 and adds up to 0.4 s of CPU time, not of wall time. Every run must end within a few
 seconds (no hang: a bad ``--scheduler`` used to hang 20 s in ``Client.__del__``). The
 figures are printed (``pytest -s``).
@@ -12,6 +13,7 @@ figures are printed (``pytest -s``).
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import shutil
@@ -58,8 +60,38 @@ def assert_one_line_error(done: subprocess.CompletedProcess, message: str) -> No
     assert message in lines[0], lines[0]
 
 
-def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> None:
-    """The one-line error of :func:`assert_one_line_error`, within ``limit`` seconds."""
+#: What an error path may need before it can decide, and nothing else: the CLI's parser
+#: (every subcommand module), the models (parameters, scenarios) and the allocator
+#: registry. Timed in the same run as the errors, it is the floor the machine sets
+#: (0.6-1.0 s on the shared 2-core machines: numba, scipy.linalg, CasADi, qpsolvers);
+#: an error may cost it plus ERROR_WORK_S.
+FLOOR_PROGRAM = ("from benchmarks.cli import build_parser; build_parser(); "
+                 "import models.simulation; "
+                 "from allocation import available_allocators; available_allocators()")
+ERROR_WORK_S = 0.3
+
+
+@pytest.fixture(scope="session")
+def import_floor() -> float:
+    """Best of three: the floor's CPU time (s) in a child like the CLI's."""
+    best = math.inf
+    for _ in range(ATTEMPTS):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([sys.executable, "-c", FLOOR_PROGRAM], check=True, cwd=ROOT,
+                       env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, timeout=60)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        best = min(best, (after.ru_utime - before.ru_utime)
+                   + (after.ru_stime - before.ru_stime))
+    print(f"import floor: {best:.2f} s CPU")
+    return best
+
+
+def assert_at_once(argv: list[str], message: str, floor: float, extra: float = 0.0) -> None:
+    """The one-line error of :func:`assert_one_line_error`, within ``LIMIT_S`` seconds or,
+    on a machine whose imports alone take longer, within ``floor`` (the
+    :func:`import_floor`) plus ``ERROR_WORK_S`` (plus ``extra`` for an import of its
+    own): the error comes before any work."""
+    limit = max(LIMIT_S, floor + ERROR_WORK_S) + extra
     figures = []
     for _ in range(ATTEMPTS):
         done, wall, cpu = run_cli(*argv)
@@ -68,7 +100,7 @@ def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> Non
         assert wall < WALL_LIMIT_S, figures
         if min(wall, cpu) < limit:
             break
-    print(f"{' '.join(argv)}: {', '.join(figures)}")
+    print(f"{' '.join(argv)}: {', '.join(figures)} (limit {limit:.2f} s)")
     assert min(wall, cpu) < limit, figures
 
 
@@ -101,8 +133,8 @@ def assert_at_once(argv: list[str], message: str, limit: float = LIMIT_S) -> Non
     (["snapshots", "--csv", "/"], "--csv: output path / is a directory"),
     (["--plots", "/proc/no-such/figures"], "--plots: cannot write in directory"),
 ])
-def test_bad_input_is_one_line_exit_2_at_once(argv, message):
-    assert_at_once(argv, message)
+def test_bad_input_is_one_line_exit_2_at_once(argv, message, import_floor):
+    assert_at_once(argv, message, import_floor)
 
 
 # The same paths again, in this process (cheap): more options of each kind.
@@ -156,11 +188,11 @@ def _free_port() -> int:
     ("tls://127.0.0.1:9", "--scheduler: cannot connect to tls://127.0.0.1:9: TypeError: TLS "),
     ("inproc://nowhere/1/1", "--scheduler: cannot connect to inproc://nowhere/1/1: ValueError"),
 ])
-def test_unusable_scheduler_fails_at_once(address, message):
+def test_unusable_scheduler_fails_at_once(address, message, import_floor):
     pytest.importorskip("dask.distributed")
     # Resolved before a Client is made; dask's own import (0.4 s) comes on top.
     assert_at_once(["valve", *FAST, "--allocators", "fixed", "--scheduler", address,
-                    "--connect-timeout", "5"], message, LIMIT_S + 0.5)
+                    "--connect-timeout", "5"], message, import_floor, extra=0.5)
 
 
 def test_silent_scheduler_waits_the_connect_timeout_only():

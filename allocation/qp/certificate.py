@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.optimize import lsq_linear
 
 from ..base import norms
 
@@ -259,6 +258,8 @@ def fitted_multipliers(A: np.ndarray, cost: np.ndarray, tau: np.ndarray, lower: 
     high = np.concatenate([np.full(scaled.shape[1], np.inf), np.where(pushes_up, 0.0, np.inf)])
     gradient = -2.0 * cost * tau
     column_norms = np.maximum(np.sqrt(np.einsum("ij,ij->j", system, system)), 1e-300)
+    from scipy.optimize import lsq_linear  # on use (Allocator.warm_up loads it)
+
     solution = lsq_linear(system / column_norms, gradient, bounds=(low * column_norms,
                           high * column_norms), method="bvls", tol=1e-14, lsq_solver="exact",
                           max_iter=50 * system.shape[1])
