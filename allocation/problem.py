@@ -400,7 +400,15 @@ class AllocationProblem:
         if (lower is None and upper is None and type(A) is _ndarray and type(b) is _ndarray
                 and A.dtype is _FLOAT64 and b.dtype is _FLOAT64
                 and A.shape == self.A.shape and b.shape == self.b.shape):
-            return self._with_demand_arrays(A.copy(), b.copy())  # a controller's step
+            # A controller's step, at Python's floor (about 2 us against 4 through the
+            # general path below): fresh C-ordered read-only copies, a compiled finiteness
+            # test (0.2 us against 1.2 for two BLAS dots), the fields copied in one call.
+            A, b = A.copy(), b.copy()
+            A.setflags(write=False)
+            b.setflags(write=False)
+            if not _finite_pair(A, b):
+                _check_finite(A, b)  # raises, naming the array
+            return self._with(A, b)
         new_A = self.A if A is None else _as_float_array(A, "A", 2)
         new_b = self.b if b is None else _as_float_array(b, "b", 1)
         if new_A.shape != self.A.shape:
@@ -418,16 +426,6 @@ class AllocationProblem:
                          self.upper if upper is None else upper,
                          self.demand_policy, self.demand_weights)
         return problem
-
-    def _with_demand_arrays(self, A: np.ndarray, b: np.ndarray) -> AllocationProblem:
-        """:meth:`updated` with a new ``A`` and ``b`` only, given as fresh C-ordered
-        float64 copies of this problem's shapes (nothing else holds them): the per-step
-        case (about 2 us against 4 through the general path)."""
-        A.setflags(write=False)
-        b.setflags(write=False)
-        if not _finite_pair(A, b):  # compiled: 0.2 us against 1.2 for two BLAS dots
-            _check_finite(A, b)  # raises, naming the array
-        return self._with(A, b)
 
     def _with(self, A: np.ndarray, b: np.ndarray) -> AllocationProblem:
         """This problem with ``A`` and ``b`` (validated, read-only) in place of its own;
