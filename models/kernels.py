@@ -255,33 +255,21 @@ def _dynamics(k, d):
         d[D_M + i] = 0.0
         d[D_D + i] = 0.0
     for row in range(22):
-        ms = k[C_MASS_SQRT + row]
-        ds = k[C_DRAG_SQRT + row]
         base = D_K + 4 * row
-        m0, m1 = d[base] * ms, d[base + 1] * ms
-        m2, m3 = d[base + 2] * ms, d[base + 3] * ms
-        b0, b1 = d[base] * ds, d[base + 1] * ds
-        b2, b3 = d[base + 2] * ds, d[base + 3] * ds
-        d[D_M] += m0 * m0
-        d[D_M + 1] += m0 * m1
-        d[D_M + 2] += m0 * m2
-        d[D_M + 3] += m0 * m3
-        d[D_M + 5] += m1 * m1
-        d[D_M + 6] += m1 * m2
-        d[D_M + 7] += m1 * m3
-        d[D_M + 10] += m2 * m2
-        d[D_M + 11] += m2 * m3
-        d[D_M + 15] += m3 * m3
-        d[D_D] += b0 * b0
-        d[D_D + 1] += b0 * b1
-        d[D_D + 2] += b0 * b2
-        d[D_D + 3] += b0 * b3
-        d[D_D + 5] += b1 * b1
-        d[D_D + 6] += b1 * b2
-        d[D_D + 7] += b1 * b3
-        d[D_D + 10] += b2 * b2
-        d[D_D + 11] += b2 * b3
-        d[D_D + 15] += b3 * b3
+        for out, scales in ((D_M, C_MASS_SQRT), (D_D, C_DRAG_SQRT)):
+            scale = k[scales + row]
+            e0, e1 = d[base] * scale, d[base + 1] * scale
+            e2, e3 = d[base + 2] * scale, d[base + 3] * scale
+            d[out] += e0 * e0
+            d[out + 1] += e0 * e1
+            d[out + 2] += e0 * e2
+            d[out + 3] += e0 * e3
+            d[out + 5] += e1 * e1
+            d[out + 6] += e1 * e2
+            d[out + 7] += e1 * e3
+            d[out + 10] += e2 * e2
+            d[out + 11] += e2 * e3
+            d[out + 15] += e3 * e3
     for i in range(4):
         for j in range(i + 1, 4):
             d[D_M + 4 * j + i] = d[D_M + 4 * i + j]
