@@ -8,7 +8,7 @@ then a short snapshots table: every available allocator on allocation problems r
 along the turn under several plant scenarios, with its gap to the optimum and its time
 per call; then, from the same problems, the table of the real-time (non-exact) methods
 against the optimum (:mod:`benchmarks.realtime_table`). All runs share one sweep's
-workers: about 10 s on two cores (the target: under 2 minutes)."""
+workers: 10-16 s on two shared cores (the target: under 2 minutes)."""
 
 from __future__ import annotations
 
