@@ -439,8 +439,10 @@ class Allocator(ABC):
         it would have returned (state that shapes results, such as previous commands or
         a search's weights, is not changed). A controller calls it with its first
         problem before its loop. Here: :data:`PREPARE_REHEARSALS` allocations of
-        ``problem``, discarded, the state restored (as :meth:`warm_up`'s); ``nlp:ipopt``
-        with a model builds and solves (:meth:`allocation.nlp.NlpAllocator.prepare_for`).
+        ``problem`` by a deep copy of this allocator, discarded (nothing of this one
+        changes; an allocator that cannot be deep-copied is only validated);
+        ``nlp:ipopt`` with a model builds and solves
+        (:meth:`allocation.nlp.NlpAllocator.prepare_for`).
 
         Raises
         ------
@@ -449,8 +451,14 @@ class Allocator(ABC):
         """
         self._check_preparable(problem)
         # The first calls on a problem of the loop's own kind run on cold caches and
-        # unspecialised bytecode (qp: 27-35 us, then 12-16, 7-9, 5): rehearsed here.
-        self._rehearse([problem] * PREPARE_REHEARSALS)
+        # unspecialised bytecode (qp: 27-35 us, then 12-16, 7-9, 5): rehearsed here, by
+        # a deep copy, so that nothing of this allocator changes, not even the state of
+        # one it wraps.
+        try:
+            understudy = copy.deepcopy(self)
+        except (TypeError, AttributeError, ValueError, RecursionError, copy.Error):
+            return  # an allocator that cannot be copied: validated only
+        understudy._rehearse([problem] * PREPARE_REHEARSALS)
 
     def _check_preparable(self, problem: AllocationProblem) -> None:
         _check_call(problem, None)

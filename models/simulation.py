@@ -572,7 +572,8 @@ def summarize(result: SimulationResult, dt: float) -> dict[str, Any]:
 
 
 def _max_abs(series: np.ndarray) -> float:
-    return max(float(series.max()), -float(series.min()))
+    # abs of both: a series of signed zeros gives 0.0, not -0.0; a NaN propagates.
+    return max(abs(float(series.max())), abs(float(series.min())))
 
 
 def _sum_of_squares(series: np.ndarray) -> float:

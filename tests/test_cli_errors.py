@@ -2,8 +2,8 @@
 
 Every case must print one line on stderr that names the option (or lists the
 commands), nothing on stdout, no traceback, exit with code 2, and do so within a
-second, or on a machine whose imports alone take longer within 0.3 s of them (timed in
-the same run): the wall time, or when the machine is busy with other work the child's
+second, or on a machine whose third-party imports alone take longer within 0.5 s of
+them (timed in the same run): the wall time, or when the machine is busy with other work the child's
 own CPU time (user + sys, which the load does not inflate; either passes), best of up
 to three runs. The children run with one BLAS thread: OpenBLAS's idle pool spins
 and adds up to 0.4 s of CPU time, not of wall time. Every run must end within a few
@@ -60,15 +60,13 @@ def assert_one_line_error(done: subprocess.CompletedProcess, message: str) -> No
     assert message in lines[0], lines[0]
 
 
-#: What an error path may need before it can decide, and nothing else: the CLI's parser
-#: (every subcommand module), the models (parameters, scenarios) and the allocator
-#: registry. Timed in the same run as the errors, it is the floor the machine sets
-#: (0.6-1.0 s on the shared 2-core machines: numba, scipy.linalg, CasADi, qpsolvers);
-#: an error may cost it plus ERROR_WORK_S.
-FLOOR_PROGRAM = ("from benchmarks.cli import build_parser; build_parser(); "
-                 "import models.simulation; "
-                 "from allocation import available_allocators; available_allocators()")
-ERROR_WORK_S = 0.3
+#: The third-party libraries an error path may need before it can decide (numba,
+#: scipy.linalg, CasADi, qpsolvers: 0.6-1.0 s of CPU on the shared 2-core machines),
+#: timed in the same run as the errors: the floor the machine sets. An error may cost it
+#: plus ERROR_WORK_S, the project's own imports (about 0.3 s) and the check itself; what
+#: the project must not import at all is tested apart (scipy.optimize, below).
+FLOOR_PROGRAM = "import numpy, numba, scipy.linalg, scipy.sparse, casadi, qpsolvers"
+ERROR_WORK_S = 0.5
 
 
 @pytest.fixture(scope="session")
@@ -88,7 +86,7 @@ def import_floor() -> float:
 
 def assert_at_once(argv: list[str], message: str, floor: float, extra: float = 0.0) -> None:
     """The one-line error of :func:`assert_one_line_error`, within ``LIMIT_S`` seconds or,
-    on a machine whose imports alone take longer, within ``floor`` (the
+    on a machine whose third-party imports alone take longer, within ``floor`` (the
     :func:`import_floor`) plus ``ERROR_WORK_S`` (plus ``extra`` for an import of its
     own): the error comes before any work."""
     limit = max(LIMIT_S, floor + ERROR_WORK_S) + extra
@@ -160,6 +158,20 @@ def test_more_bad_input_names_the_option(capsys, argv, message):
     out, err = capsys.readouterr()
     assert out == "" and len(err.strip().splitlines()) == 1, err
     assert message in err and "Traceback" not in err, err
+
+
+def test_the_error_paths_do_not_import_scipy_optimize():
+    """``scipy.optimize`` (0.2-0.5 s with scipy 1.17: special, fft, spatial) is imported
+    where an allocator uses it and by its warm-up, not by ``import allocation`` nor by
+    the CLI before it has checked its arguments."""
+    program = ("import sys; import allocation, models.simulation; "
+               "from benchmarks.cli import build_parser; build_parser(); "
+               "allocation.available_allocators(); "
+               "print('scipy.optimize' in sys.modules, 'scipy.interpolate' in sys.modules); "
+               "allocation.make_allocator('wpi'); print('scipy.optimize' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True,
+                          cwd=ROOT, timeout=60, check=True)
+    assert done.stdout.split() == ["False", "False", "True"], done.stdout
 
 
 def test_version_and_help_are_immediate():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from allocation import available_allocators, make_allocator
-from allocation.base import PREPARE_REHEARSALS, warm_up_problem
+from allocation.base import PREPARE_REHEARSALS, Allocator, AllocatorTags, Outcome, warm_up_problem
 from benchmarks.cli import main
 from models import ThrusterActuatorModel, load_params, operating_point
 from models.paper import make_paper_allocator
@@ -104,31 +104,58 @@ def test_coldstart_bad_input_is_one_line_exit_2(capsys, argv, message):
     assert message in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize("name", [*available_allocators(), "paper-taguchi"])
-def test_prepare_for_rehearses_the_first_problem_and_changes_no_result(name):
-    """``prepare_for`` allocates the first problem a few times (warm caches and
-    bytecode for the first real call) and restores the allocator's state: the calls that
-    follow return bit for bit what an unprepared allocator returns, stateful allocators
-    (the working set of ``wls``, the weights ``taguchi`` searches from) included."""
+class _Wrapper(Allocator):
+    """An allocator answering with another's results (as a user's wrapper would)."""
+
+    name = "test:wrapper"
+    tags = AllocatorTags(exact=False, respects_bounds=False)
+
+    def __init__(self, inner: Allocator) -> None:
+        self.inner = inner
+
+    def _solve(self, problem, warm_start):
+        result = self.inner.allocate(problem, warm_start)
+        return Outcome(result.tau, result.status, dict(result.info))
+
+
+@pytest.mark.parametrize("name", [*available_allocators(), "paper-taguchi", "wrapped-wls",
+                                  "wrapped-taguchi"])
+def test_prepare_for_rehearses_the_first_problem_and_changes_no_result(name, monkeypatch):
+    """``prepare_for`` has a deep copy of the allocator allocate the first problem a
+    few times (warm caches and bytecode for the first real call): the calls that follow
+    return bit for bit what an unprepared allocator returns, stateful allocators (the
+    working set of ``wls``, the weights ``taguchi`` searches from) and a wrapper around
+    them (whose inner allocator a restore of its own state would miss) included."""
     from benchmarks.problems import uvms_like_problems
 
     def make():
-        return make_paper_allocator("taguchi") if name == "paper-taguchi" \
-            else make_allocator(name)
+        if name == "paper-taguchi":
+            return make_paper_allocator("taguchi")
+        if name.startswith("wrapped-"):
+            return _Wrapper(make_allocator(name.removeprefix("wrapped-")))
+        return make_allocator(name)
 
     problems = uvms_like_problems(4, 3)
     prepared, plain = make(), make()
     calls = []
-    real_allocate = prepared.allocate
-    prepared.allocate = lambda *args, **kw: calls.append(args) or real_allocate(*args, **kw)
+    original = type(prepared).allocate
+
+    def counting(self, *args, **kwargs):
+        calls.append((self, args[0]))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(prepared), "allocate", counting)
     prepared.prepare_for(problems[0])
-    del prepared.allocate
+    monkeypatch.undo()
     # nlp:ipopt builds its NLP instead (each rehearsal would be an IPOPT solve).
     expected = 0 if name.startswith("nlp:") else PREPARE_REHEARSALS
-    assert len(calls) == expected and all(c[0] is problems[0] for c in calls)
+    assert len(calls) == expected
+    assert all(who is not prepared and problem is problems[0] for who, problem in calls)
     previous = None
     for problem in problems:
         ours, theirs = prepared.allocate(problem, previous), plain.allocate(problem, previous)
         assert ours.status is theirs.status, (ours.info, theirs.info)
         np.testing.assert_array_equal(ours.tau, theirs.tau)
+        if name in ("wls", "wrapped-wls"):
+            assert ours.info.get("warm") == theirs.info.get("warm"), (ours.info, theirs.info)
         previous = theirs.tau
