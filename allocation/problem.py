@@ -401,13 +401,12 @@ class AllocationProblem:
                 and A.dtype is _FLOAT64 and b.dtype is _FLOAT64
                 and A.shape == self.A.shape and b.shape == self.b.shape):
             # A controller's step, at Python's floor (about 2 us against 4 through the
-            # general path below): fresh C-ordered read-only copies, a compiled finiteness
-            # test (0.2 us against 1.2 for two BLAS dots), the fields copied in one call.
+            # general path below): fresh C-ordered read-only copies, the compiled
+            # finiteness test, the fields copied in one call.
             A, b = A.copy(), b.copy()
             A.setflags(write=False)
             b.setflags(write=False)
-            if not _finite_pair(A, b):
-                _check_finite(A, b)  # raises, naming the array
+            _check_finite(A, b)
             return self._with(A, b)
         new_A = self.A if A is None else _as_float_array(A, "A", 2)
         new_b = self.b if b is None else _as_float_array(b, "b", 1)
@@ -508,12 +507,19 @@ def _load_kernels() -> None:
 
 
 def _check_finite(A: np.ndarray | None, b: np.ndarray | None) -> None:
-    # None: an array validated already (updated() checks only what it was given).
-    total = (0.0 if A is None else _scaled_sum(A)) + (0.0 if b is None else _scaled_sum(b))
-    if not math.isfinite(total):
-        for name, array in (("A", A), ("b", b)):
-            if array is not None and not all_finite(array):
-                raise ValueError(f"{name} must be finite (found NaN or inf)")
+    """Raise ValueError naming ``A`` or ``b`` if it holds a NaN or an inf. None: an array
+    validated already (updated() checks only what it was given). Both given (C-ordered
+    float64 of 2 and 1 dimensions, as _as_float_array and the copies of updated() make
+    them): one compiled pass, 0.2 us; one alone: a scaled BLAS dot (all_finite)."""
+    if A is not None and b is not None:
+        if _finite_pair(A, b):
+            return
+    elif math.isfinite((0.0 if A is None else _scaled_sum(A))
+                       + (0.0 if b is None else _scaled_sum(b))):
+        return
+    for name, array in (("A", A), ("b", b)):
+        if array is not None and not all_finite(array):
+            raise ValueError(f"{name} must be finite (found NaN or inf)")
 
 
 def _rebuilt_problem(actuators: ActuatorSet, A, b, lower, upper, demand_policy,

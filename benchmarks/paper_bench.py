@@ -26,11 +26,11 @@ from .options import (
 )
 from .realtime_table import print_realtime
 from .snapshots_bench import (
-    REFERENCE,
     print_snapshots,
     record_cost,
     snapshot_task,
     snapshot_tasks,
+    snapshot_warm_names,
     snapshots_header,
     summarize_snapshots,
 )
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     # Longest first; the warm-up (before the workers fork) makes every allocator of both
     # parts once and computes the valve runs' path, so that no task pays for them.
     valve_names, runs = valve_warm_plan(valve)
-    warm_names = tuple(dict.fromkeys([*valve_names, "fixed", *snapshot_names, REFERENCE]))
+    warm_names = tuple(dict.fromkeys([*valve_names, *snapshot_warm_names(snapshot_names)]))
     results = run_tasks(call, [*((valve_task, t) for t in valve),
                                *((snapshot_task, t) for t in snapshots)],
                         workers=args.workers, scheduler=args.scheduler,

@@ -244,6 +244,12 @@ def record_task(task: SnapshotTask) -> Split:
     return Split(parts, join, tuple(cost for _, cost in groups))
 
 
+def snapshot_warm_names(names: Sequence[str]) -> tuple[str, ...]:
+    """The allocators a snapshot sweep makes: ``fixed`` (it records the problems),
+    ``names``, and the reference of the gaps."""
+    return tuple(dict.fromkeys(("fixed", *names, REFERENCE)))
+
+
 def record_cost(task: SnapshotTask) -> float:
     """A recording run's estimated CPU time, s (the sweep starts the longest first)."""
     return 1e-3 * task.duration * step_cost_us("fixed")
@@ -470,7 +476,7 @@ def run_snapshots(names: Sequence[str], scenarios: Sequence[str], seeds: Sequenc
     # Every task records its problems, then its allocators run as parts, longest first.
     sweep = run_sweep(record_task, tasks, workers=workers, scheduler=scheduler,
                       description="snapshots", progress=progress, cost=record_cost,
-                      warm=(warm_up, ("fixed", *names, REFERENCE)), splits=True)
+                      warm=(warm_up, snapshot_warm_names(names)), splits=True)
     results = sweep.results
     report = summarize_snapshots(tasks, results, budget_s=budget_s,
                                  search_budget_s=search_budget_s,

@@ -139,15 +139,14 @@ def _sub_problem(A: np.ndarray, r: np.ndarray, inverse: np.ndarray, regularisati
     # the range): no cancellation. On the range the residual is mostly round-off (it is
     # about 1 / gamma of r), and multipliers from it send the iterations round in
     # circles releasing bounds whose multipliers only look wrong.
-    from_residual = (r - A.dot(x)) / regularisation
     if k == 0:
-        return x, from_residual
+        return x, (r - A.dot(x)) / regularisation
     free_columns = A[:, columns]
     y, _, rank, _ = np.linalg.lstsq(free_columns.T, w[columns] * x[columns], rcond=None)
     if rank == m:
         return x, y
     basis = np.linalg.svd(free_columns, full_matrices=True)[0][:, rank:]
-    return x, y + basis.dot(basis.T.dot(from_residual))
+    return x, y + basis.dot(basis.T.dot((r - A.dot(x)) / regularisation))
 
 
 def active_set(A: np.ndarray, b: np.ndarray, w: np.ndarray, q: np.ndarray, gamma: float,
